@@ -1,0 +1,18 @@
+# The two commands of the README. Each sets the machine up on first use.
+VENV := .venv
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test setup bench
+demo: $(STAMP)
+	$(VENV)/bin/dungeon demo
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest -q
+
+bench: $(STAMP)
+	for b in benchmarks/bench_*.py; do $(VENV)/bin/python $$b || exit 1; done
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	bash scripts/setup.sh

@@ -1,0 +1,5 @@
+"""`python -m dungeon` runs the CLI."""
+
+from dungeon.cli import main
+
+main()

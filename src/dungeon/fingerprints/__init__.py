@@ -1,0 +1,1 @@
+"""The fingerprint database: build from surveys, store in SQLite (versioned), export."""

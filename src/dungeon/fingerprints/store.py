@@ -1,0 +1,546 @@
+"""The fingerprint store: one SQLite file per site, versioned, written in single transactions.
+
+Layout (``<data_dir>/<site>.sqlite``):
+
+- ``surveys`` (+ ``survey_sources`` with file hashes): one row per imported survey, with its
+  device, time range, timezone, clock offset, and its frame (``site`` when its positions are in
+  the site frame, ``own`` when it still awaits alignment; ``transform`` maps own -> site).
+- ``access_points``: BSSID, SSID, frequency.
+- ``fingerprints``: time, x, y, z (site frame, z up), floor, building, device, survey, and the
+  pairing error bound in seconds; ``readings``: (fingerprint, AP, dBm).
+- ``versions`` + ``version_members``: a published database version is an explicit set of
+  fingerprints. ``meta.current_version`` names the one served; rollback moves that pointer, and
+  every earlier version stays readable.
+- ``assets``: named blobs (the floor-plan PNG, its world-to-pixel transform in ``meta``).
+
+The schema version is ``PRAGMA user_version``; :data:`MIGRATIONS` upgrades older files in order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import sqlite3
+import time
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+from dungeon.config import check_site_name, data_dir as resolve_data_dir
+from dungeon.errors import ConflictError, InputError, NotFoundError
+from dungeon.types import FingerprintTable
+
+MIGRATIONS: list[str] = [
+    # 1: initial schema
+    """
+    CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+    CREATE TABLE surveys (
+        id INTEGER PRIMARY KEY,
+        name TEXT NOT NULL,
+        format TEXT NOT NULL,
+        device TEXT NOT NULL DEFAULT '',
+        start_utc REAL,
+        end_utc REAL,
+        timezone TEXT,
+        clock_offset_s REAL,
+        frame TEXT NOT NULL DEFAULT 'site' CHECK (frame IN ('site', 'own')),
+        transform TEXT,
+        created_at REAL NOT NULL,
+        meta TEXT NOT NULL DEFAULT '{}'
+    );
+    CREATE TABLE survey_sources (
+        survey_id INTEGER NOT NULL REFERENCES surveys(id) ON DELETE CASCADE,
+        path TEXT NOT NULL,
+        sha256 TEXT NOT NULL,
+        bytes INTEGER NOT NULL
+    );
+    CREATE INDEX survey_sources_sha ON survey_sources(sha256);
+    CREATE TABLE access_points (
+        id INTEGER PRIMARY KEY,
+        bssid TEXT NOT NULL UNIQUE,
+        ssid TEXT NOT NULL DEFAULT '',
+        freq INTEGER
+    );
+    CREATE TABLE fingerprints (
+        id INTEGER PRIMARY KEY,
+        survey_id INTEGER NOT NULL REFERENCES surveys(id) ON DELETE CASCADE,
+        t REAL,
+        x REAL NOT NULL, y REAL NOT NULL, z REAL NOT NULL,
+        floor INTEGER NOT NULL DEFAULT -1,
+        building INTEGER NOT NULL DEFAULT -1,
+        device TEXT NOT NULL DEFAULT '',
+        pair_error_s REAL
+    );
+    CREATE INDEX fingerprints_survey ON fingerprints(survey_id);
+    CREATE TABLE readings (
+        fingerprint_id INTEGER NOT NULL REFERENCES fingerprints(id) ON DELETE CASCADE,
+        ap_id INTEGER NOT NULL REFERENCES access_points(id),
+        rssi REAL NOT NULL,
+        PRIMARY KEY (fingerprint_id, ap_id)
+    ) WITHOUT ROWID;
+    CREATE TABLE versions (
+        id INTEGER PRIMARY KEY,
+        parent_id INTEGER REFERENCES versions(id),
+        created_at REAL NOT NULL,
+        note TEXT NOT NULL DEFAULT '',
+        meta TEXT NOT NULL DEFAULT '{}'
+    );
+    CREATE TABLE version_members (
+        version_id INTEGER NOT NULL REFERENCES versions(id) ON DELETE CASCADE,
+        fingerprint_id INTEGER NOT NULL REFERENCES fingerprints(id) ON DELETE CASCADE,
+        PRIMARY KEY (version_id, fingerprint_id)
+    ) WITHOUT ROWID;
+    CREATE TABLE assets (
+        name TEXT PRIMARY KEY,
+        content_type TEXT NOT NULL,
+        data BLOB NOT NULL,
+        meta TEXT NOT NULL DEFAULT '{}',
+        updated_at REAL NOT NULL
+    );
+    """,
+]
+
+SCHEMA_VERSION = len(MIGRATIONS)
+
+
+def site_path(data_dir: str | Path | None, site: str) -> Path:
+    """The SQLite file of ``site`` in ``data_dir`` (name checked for path characters)."""
+    return resolve_data_dir(data_dir) / f"{check_site_name(site)}.sqlite"
+
+
+def list_sites(data_dir: str | Path | None) -> list[str]:
+    """Names of the sites in ``data_dir``."""
+    d = resolve_data_dir(data_dir)
+    return sorted(p.stem for p in d.glob("*.sqlite")) if d.is_dir() else []
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file, or of every file in a folder (sorted by name)."""
+    h = hashlib.sha256()
+    p = Path(path)
+    files = sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
+    for f in files:
+        if p.is_dir():
+            h.update(str(f.relative_to(p)).encode())
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def _path_bytes(path: Path) -> int:
+    return sum(q.stat().st_size for q in path.rglob("*") if q.is_file()) if path.is_dir() else path.stat().st_size
+
+
+class SiteStore:
+    """One site's SQLite database. Use :meth:`open` or :func:`open_site`."""
+
+    def __init__(self, path: Path, *, readonly: bool = False) -> None:
+        self.path = Path(path)
+        self.site = self.path.stem
+        uri = f"file:{self.path}?mode=ro" if readonly else str(self.path)
+        self.conn = sqlite3.connect(uri, uri=readonly, isolation_level=None, check_same_thread=False)
+        self.conn.row_factory = sqlite3.Row
+        self.conn.execute("PRAGMA foreign_keys = ON")
+        if not readonly:
+            self.conn.execute("PRAGMA journal_mode = WAL")
+            self.conn.execute("PRAGMA busy_timeout = 10000")
+            self._migrate()
+        else:
+            self._check_version()
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    @classmethod
+    def open(
+        cls, data_dir: str | Path | None, site: str, *, create: bool = False, readonly: bool = False
+    ) -> "SiteStore":
+        """Open ``site`` in ``data_dir``; with ``create`` make it (and the folder) if missing."""
+        path = site_path(data_dir, site)
+        if not path.exists():
+            if not create:
+                raise NotFoundError(f"unknown site {site!r} (no {path.name} in {path.parent})", field="site")
+            path.parent.mkdir(parents=True, exist_ok=True)
+        return cls(path, readonly=readonly)
+
+    def close(self) -> None:
+        """Close the connection."""
+        self.conn.close()
+
+    def __enter__(self) -> "SiteStore":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _check_version(self) -> None:
+        v = self.conn.execute("PRAGMA user_version").fetchone()[0]
+        if v > SCHEMA_VERSION:
+            raise ConflictError(
+                f"database schema version {v} is newer than this program's {SCHEMA_VERSION}", path=self.path
+            )
+
+    def _migrate(self) -> None:
+        self._check_version()
+        v = self.conn.execute("PRAGMA user_version").fetchone()[0]
+        if v == SCHEMA_VERSION:
+            return
+        with self.transaction():
+            for i in range(v, SCHEMA_VERSION):
+                for stmt in MIGRATIONS[i].split(";"):
+                    if stmt.strip():
+                        self.conn.execute(stmt)
+            self.conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction: everything inside commits together or not at all."""
+        if self.conn.in_transaction:  # nested: join the outer one
+            yield self.conn
+            return
+        self.conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield self.conn
+        except BaseException:
+            self.conn.execute("ROLLBACK")
+            raise
+        else:
+            self.conn.execute("COMMIT")
+
+    # -- meta ----------------------------------------------------------------------------------
+    def get_meta(self, key: str, default: Any = None) -> Any:
+        """A site-level setting (JSON value)."""
+        row = self.conn.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        return default if row is None else json.loads(row[0])
+
+    def set_meta(self, key: str, value: Any) -> None:
+        """Store a site-level setting (JSON value)."""
+        with self.transaction():
+            self.conn.execute(
+                "INSERT INTO meta(key, value) VALUES (?, ?) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                (key, json.dumps(value)),
+            )
+
+    # -- surveys -------------------------------------------------------------------------------
+    def add_survey(
+        self,
+        name: str,
+        fmt: str,
+        sources: Sequence[str | Path] = (),
+        *,
+        device: str = "",
+        start_utc: float | None = None,
+        end_utc: float | None = None,
+        timezone: str | None = None,
+        clock_offset_s: float | None = None,
+        frame: str = "site",
+        transform: np.ndarray | None = None,
+        meta: dict | None = None,
+        allow_duplicate: bool = False,
+    ) -> int:
+        """Record a survey and its source files (with hashes); returns its id."""
+        hashes = [(Path(s), file_sha256(s), _path_bytes(Path(s))) for s in sources]
+        with self.transaction():
+            if not allow_duplicate:
+                for p, sha, _ in hashes:
+                    row = self.conn.execute(
+                        "SELECT survey_id FROM survey_sources WHERE sha256 = ?", (sha,)
+                    ).fetchone()
+                    if row is not None:
+                        raise ConflictError(
+                            f"already imported as survey {row[0]} (same SHA-256); use a new site or "
+                            "--allow-duplicate",
+                            path=p,
+                        )
+            cur = self.conn.execute(
+                "INSERT INTO surveys(name, format, device, start_utc, end_utc, timezone, clock_offset_s,"
+                " frame, transform, created_at, meta) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                (
+                    name, fmt, device, start_utc, end_utc, timezone, clock_offset_s, frame,
+                    None if transform is None else json.dumps(np.asarray(transform, float).tolist()),
+                    time.time(), json.dumps(meta or {}),
+                ),
+            )
+            sid = int(cur.lastrowid)
+            self.conn.executemany(
+                "INSERT INTO survey_sources(survey_id, path, sha256, bytes) VALUES (?,?,?,?)",
+                [(sid, str(p.resolve()), sha, n) for p, sha, n in hashes],
+            )
+        return sid
+
+    def surveys(self) -> list[dict]:
+        """Every survey with its sources and fingerprint count."""
+        rows = self.conn.execute(
+            "SELECT s.*, (SELECT COUNT(*) FROM fingerprints f WHERE f.survey_id = s.id) AS fingerprints"
+            " FROM surveys s ORDER BY s.id"
+        ).fetchall()
+        out = []
+        for r in rows:
+            d = dict(r)
+            d["meta"] = json.loads(d["meta"])
+            d["transform"] = json.loads(d["transform"]) if d["transform"] else None
+            d["sources"] = [
+                dict(s) for s in self.conn.execute(
+                    "SELECT path, sha256, bytes FROM survey_sources WHERE survey_id = ?", (r["id"],)
+                )
+            ]
+            out.append(d)
+        return out
+
+    def survey(self, survey_id: int) -> dict:
+        """One survey, or NotFoundError."""
+        for s in self.surveys():
+            if s["id"] == survey_id:
+                return s
+        raise NotFoundError(f"no survey {survey_id} in site {self.site!r}", field="survey")
+
+    def update_survey(self, survey_id: int, **fields: Any) -> None:
+        """Change a survey's frame, transform, meta, times (inside the caller's transaction if any)."""
+        allowed = {"frame", "transform", "meta", "start_utc", "end_utc", "clock_offset_s", "device", "name"}
+        bad = set(fields) - allowed
+        if bad:
+            raise ValueError(f"cannot update {sorted(bad)}")
+        self.survey(survey_id)
+        for k, v in fields.items():
+            if k == "transform" and v is not None:
+                v = json.dumps(np.asarray(v, float).tolist())
+            if k == "meta":
+                v = json.dumps(v)
+            with self.transaction():
+                self.conn.execute(f"UPDATE surveys SET {k} = ? WHERE id = ?", (v, survey_id))
+
+    # -- fingerprints --------------------------------------------------------------------------
+    def _ap_ids(self, bssids: Sequence[str], ssids: dict[str, str], freqs: dict[str, int] | None) -> list[int]:
+        freqs = freqs or {}
+        self.conn.executemany(
+            "INSERT INTO access_points(bssid, ssid, freq) VALUES (?,?,?) ON CONFLICT(bssid) DO UPDATE SET"
+            " ssid = CASE WHEN excluded.ssid != '' THEN excluded.ssid ELSE access_points.ssid END,"
+            " freq = COALESCE(excluded.freq, access_points.freq)",
+            [(b, ssids.get(b, ""), freqs.get(b)) for b in bssids],
+        )
+        ids = dict(self.conn.execute("SELECT bssid, id FROM access_points").fetchall())
+        return [ids[b] for b in bssids]
+
+    def add_fingerprints(
+        self,
+        survey_id: int,
+        table: FingerprintTable,
+        *,
+        pair_errors: np.ndarray | None = None,
+        freqs: dict[str, int] | None = None,
+    ) -> np.ndarray:
+        """Insert every row of ``table`` into ``survey_id``; returns the new fingerprint ids."""
+        if not np.all(np.isfinite(table.positions)):
+            raise InputError("fingerprint positions must be finite", field="positions")
+        finite = table.rssi[~np.isnan(table.rssi)]
+        if finite.size and (finite.min() < -120 or finite.max() > 0):
+            raise InputError("RSSI outside [-120, 0] dBm", field="rssi")
+        with self.transaction():
+            ap_ids = np.asarray(self._ap_ids(table.bssids, table.ssids, freqs), dtype=np.int64)
+            start = (self.conn.execute("SELECT COALESCE(MAX(id), 0) FROM fingerprints").fetchone()[0]) + 1
+            ids = np.arange(start, start + len(table), dtype=np.int64)
+            devices = table.devices or [""] * len(table)
+            pe = pair_errors if pair_errors is not None else np.full(len(table), np.nan)
+            self.conn.executemany(
+                "INSERT INTO fingerprints(id, survey_id, t, x, y, z, floor, building, device, pair_error_s)"
+                " VALUES (?,?,?,?,?,?,?,?,?,?)",
+                (
+                    (
+                        int(i), survey_id, _none(t), float(p[0]), float(p[1]), float(p[2]),
+                        int(f), int(b), d, _none(e),
+                    )
+                    for i, t, p, f, b, d, e in zip(
+                        ids, table.times, table.positions, table.floors, table.buildings, devices, pe
+                    )
+                ),
+            )
+            rows, cols = np.nonzero(~np.isnan(table.rssi))
+            self.conn.executemany(
+                "INSERT INTO readings(fingerprint_id, ap_id, rssi) VALUES (?,?,?)",
+                zip(ids[rows].tolist(), ap_ids[cols].tolist(), table.rssi[rows, cols].astype(float).tolist()),
+            )
+        return ids
+
+    def set_fingerprint_positions(self, ids: np.ndarray, positions: np.ndarray) -> None:
+        """Move fingerprints (e.g. after alignment into the site frame)."""
+        with self.transaction():
+            self.conn.executemany(
+                "UPDATE fingerprints SET x = ?, y = ?, z = ? WHERE id = ?",
+                ((float(p[0]), float(p[1]), float(p[2]), int(i)) for i, p in zip(ids, positions)),
+            )
+
+    # -- versions ------------------------------------------------------------------------------
+    def current_version(self) -> int | None:
+        """The version served (None before the first publish)."""
+        return self.get_meta("current_version")
+
+    def publish(self, members: Sequence[int] | np.ndarray, note: str = "", meta: dict | None = None) -> int:
+        """Publish a new version holding exactly the fingerprints ``members``; it becomes current."""
+        with self.transaction():
+            cur = self.conn.execute(
+                "INSERT INTO versions(parent_id, created_at, note, meta) VALUES (?,?,?,?)",
+                (self.current_version(), time.time(), note, json.dumps(meta or {})),
+            )
+            vid = int(cur.lastrowid)
+            self.conn.executemany(
+                "INSERT INTO version_members(version_id, fingerprint_id) VALUES (?, ?)",
+                ((vid, int(i)) for i in np.asarray(members, dtype=np.int64)),
+            )
+            self.set_meta("current_version", vid)
+        return vid
+
+    def members(self, version: int | None = None) -> np.ndarray:
+        """Fingerprint ids in ``version`` (default: current)."""
+        v = self._resolve_version(version)
+        if v is None:
+            return np.zeros(0, dtype=np.int64)
+        rows = self.conn.execute(
+            "SELECT fingerprint_id FROM version_members WHERE version_id = ? ORDER BY fingerprint_id", (v,)
+        ).fetchall()
+        return np.asarray([r[0] for r in rows], dtype=np.int64)
+
+    def versions(self) -> list[dict]:
+        """Every version with its size; ``current`` marks the one served."""
+        cur = self.current_version()
+        out = []
+        for r in self.conn.execute(
+            "SELECT v.*, (SELECT COUNT(*) FROM version_members m WHERE m.version_id = v.id) AS fingerprints"
+            " FROM versions v ORDER BY v.id"
+        ):
+            d = dict(r)
+            d["meta"] = json.loads(d["meta"])
+            d["current"] = d["id"] == cur
+            out.append(d)
+        return out
+
+    def rollback(self, version: int) -> None:
+        """Serve an earlier version again (nothing is deleted)."""
+        self._resolve_version(version)
+        self.set_meta("current_version", int(version))
+
+    def _resolve_version(self, version: int | None) -> int | None:
+        if version is None:
+            return self.current_version()
+        row = self.conn.execute("SELECT id FROM versions WHERE id = ?", (int(version),)).fetchone()
+        if row is None:
+            raise NotFoundError(f"no version {version} in site {self.site!r}", field="version")
+        return int(version)
+
+    # -- loading -------------------------------------------------------------------------------
+    def load_table(
+        self,
+        version: int | None = None,
+        *,
+        survey_id: int | None = None,
+        all_fingerprints: bool = False,
+    ) -> FingerprintTable:
+        """A version's fingerprints (default: current) as a dense table; or one survey's, or all."""
+        if survey_id is not None:
+            where, args = "f.survey_id = ?", (survey_id,)
+        elif all_fingerprints:
+            where, args = "1", ()
+        else:
+            v = self._resolve_version(version)
+            if v is None:
+                where, args = "0", ()
+            else:
+                where, args = "f.id IN (SELECT fingerprint_id FROM version_members WHERE version_id = ?)", (v,)
+        fps = self.conn.execute(
+            f"SELECT f.id, f.survey_id, f.t, f.x, f.y, f.z, f.floor, f.building, f.device FROM fingerprints f"
+            f" WHERE {where} ORDER BY f.id",
+            args,
+        ).fetchall()
+        aps = self.conn.execute(
+            f"SELECT DISTINCT a.id, a.bssid, a.ssid FROM readings r JOIN access_points a ON a.id = r.ap_id"
+            f" JOIN fingerprints f ON f.id = r.fingerprint_id WHERE {where} ORDER BY a.id",
+            args,
+        ).fetchall()
+        col = {r[0]: j for j, r in enumerate(aps)}
+        ids = np.asarray([r[0] for r in fps], dtype=np.int64)
+        row_of = {int(i): k for k, i in enumerate(ids)}
+        rssi = np.full((len(fps), len(aps)), np.nan, dtype=np.float32)
+        for fid, aid, val in self.conn.execute(
+            f"SELECT r.fingerprint_id, r.ap_id, r.rssi FROM readings r JOIN fingerprints f ON f.id = r.fingerprint_id"
+            f" WHERE {where}",
+            args,
+        ):
+            rssi[row_of[fid], col[aid]] = val
+        return FingerprintTable(
+            bssids=[r[1] for r in aps],
+            rssi=rssi,
+            positions=np.asarray([[r[3], r[4], r[5]] for r in fps], dtype=float).reshape(-1, 3),
+            floors=np.asarray([r[6] for r in fps], dtype=np.int64),
+            buildings=np.asarray([r[7] for r in fps], dtype=np.int64),
+            times=np.asarray([np.nan if r[2] is None else r[2] for r in fps], dtype=float),
+            ids=ids,
+            survey_ids=np.asarray([r[1] for r in fps], dtype=np.int64),
+            devices=[r[8] for r in fps],
+            ssids={r[1]: r[2] for r in aps},
+            meta={"site": self.site, "version": None if survey_id or all_fingerprints else self._resolve_version(version)},
+        )
+
+    # -- assets --------------------------------------------------------------------------------
+    def put_asset(self, name: str, data: bytes, content_type: str, meta: dict | None = None) -> None:
+        """Store a named blob (e.g. 'floorplan.png' with its transform in ``meta``)."""
+        with self.transaction():
+            self.conn.execute(
+                "INSERT INTO assets(name, content_type, data, meta, updated_at) VALUES (?,?,?,?,?)"
+                " ON CONFLICT(name) DO UPDATE SET content_type = excluded.content_type, data = excluded.data,"
+                " meta = excluded.meta, updated_at = excluded.updated_at",
+                (name, content_type, data, json.dumps(meta or {}), time.time()),
+            )
+
+    def get_asset(self, name: str) -> tuple[bytes, str, dict]:
+        """(data, content type, meta) of a named blob, or NotFoundError."""
+        row = self.conn.execute("SELECT data, content_type, meta FROM assets WHERE name = ?", (name,)).fetchone()
+        if row is None:
+            raise NotFoundError(f"site {self.site!r} has no {name}", field="asset")
+        return bytes(row[0]), row[1], json.loads(row[2])
+
+    # -- summaries -----------------------------------------------------------------------------
+    def access_points(self) -> list[dict]:
+        """Every AP with how many fingerprints of the current version heard it and its RSSI range."""
+        v = self.current_version()
+        return [
+            dict(r)
+            for r in self.conn.execute(
+                "SELECT a.bssid, a.ssid, a.freq, COUNT(m.fingerprint_id) AS fingerprints,"
+                " MIN(r.rssi) AS rssi_min, MAX(r.rssi) AS rssi_max, AVG(r.rssi) AS rssi_mean"
+                " FROM access_points a LEFT JOIN readings r ON r.ap_id = a.id"
+                " LEFT JOIN version_members m ON m.fingerprint_id = r.fingerprint_id AND m.version_id = ?"
+                " GROUP BY a.id ORDER BY fingerprints DESC, a.bssid",
+                (v if v is not None else -1,),
+            )
+        ]
+
+
+def _none(v: Any) -> Any:
+    if v is None:
+        return None
+    f = float(v)
+    return None if np.isnan(f) else f
+
+
+@contextlib.contextmanager
+def open_site_for_write(data_dir: str | Path | None, site: str, *, create: bool = True) -> Iterator[SiteStore]:
+    """Open a site for one write; if the site file did not exist and the block fails, remove it.
+
+    Combined with :meth:`SiteStore.transaction`, a failed import leaves the data directory exactly
+    as it was before.
+    """
+    path = site_path(data_dir, site)
+    existed = path.exists()
+    store = SiteStore.open(data_dir, site, create=create)
+    try:
+        yield store
+    except BaseException:
+        store.close()
+        if not existed:
+            for suffix in ("", "-wal", "-shm", "-journal"):
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(str(path) + suffix)
+        raise
+    else:
+        store.close()

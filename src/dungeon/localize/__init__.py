@@ -1,0 +1,1 @@
+"""Localizers: AP vocabulary -> vectors, the k-NN estimator, tracking."""

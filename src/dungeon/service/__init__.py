@@ -1,0 +1,1 @@
+"""The HTTP localization service (FastAPI) and its map page."""

@@ -1,0 +1,1 @@
+"""A synthetic building over days that writes both survey apps' real formats."""

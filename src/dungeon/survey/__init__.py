@@ -1,0 +1,1 @@
+"""Survey assembly: clock sync, pose interpolation, scan freshness, aggregation windows."""
