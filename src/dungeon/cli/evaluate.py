@@ -1,9 +1,157 @@
-"""CLI commands: evaluate (placeholder until its issue lands)."""
+"""CLI commands: ``dungeon evaluate`` (Table 1 on a train/test pair) and ``dungeon benchmark``."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any, Optional
+
 import typer
+
+from dungeon.cli.common import DataDirOpt, JsonOpt, console, out, print_json
+from dungeon.errors import ConfigError
+from dungeon.recordings.uji import DEFAULT_FLOOR_HEIGHT
+
+
+def _load_table(path: Path, fmt: Optional[str], floor_height: float, tz: Optional[str]) -> Any:
+    from dungeon.recordings.base import get_reader, guess_format
+
+    fmt = fmt or guess_format(path)
+    opts: dict[str, Any] = {}
+    if tz and fmt in ("dungeon-csv", "wifi-csv"):
+        opts["tz"] = tz
+    rec = get_reader(fmt).read(path, **opts)
+    if fmt in ("uji", "uji-longterm"):
+        table = rec.to_fingerprints(floor_height=floor_height)
+    else:
+        table = rec.to_fingerprints()
+    table.meta.setdefault("source", str(path))
+    return fmt, table
+
+
+def make_localizer(paper: bool, k: Optional[int], fill: Optional[float], p: Optional[float],
+                   weights: Optional[str], transform: Optional[str], backend: str = "auto") -> Any:
+    """--paper, explicit --k/--fill (plain k-NN on dBm), or the best configuration."""
+    from dungeon.localize.knn import KNNLocalizer, best_localizer, paper_localizer
+
+    if paper:
+        loc = paper_localizer()
+    elif k is not None or fill is not None:
+        loc = KNNLocalizer()
+    else:
+        loc = best_localizer()
+    for name, v in (("k", k), ("fill", fill), ("p", p), ("weights", weights), ("transform", transform)):
+        if v is not None:
+            loc.set_params(**{name: v})
+    loc.set_params(backend=backend)
+    return loc
+
+
+def evaluate(
+    train: Optional[Path] = typer.Option(None, "--train", help="Database file (fingerprint table)."),
+    test: Path = typer.Option(..., "--test", help="Test file: queries with true positions."),
+    fmt: Optional[str] = typer.Option(None, "--format", help="Reader format (guessed when omitted), e.g. uji."),
+    k: Optional[int] = typer.Option(None, "--k", help="Neighbours (with --fill: plain k-NN on dBm)."),
+    fill: Optional[float] = typer.Option(None, "--fill", help="dBm for an AP not heard."),
+    p: Optional[float] = typer.Option(None, "--p", help="Minkowski exponent (2 = Euclidean)."),
+    weights: Optional[str] = typer.Option(None, "--weights", help="uniform or distance."),
+    transform: Optional[str] = typer.Option(None, "--transform", help="dbm, powed or exponential."),
+    paper: bool = typer.Option(False, "--paper", help="The paper's setup: 1-NN, Euclidean, -100 fill, 3-D error."),
+    floor_height: float = typer.Option(DEFAULT_FLOOR_HEIGHT, "--floor-height",
+                                       help="Metres per floor when floors become z (UJI layouts)."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Write table.md/json and plots here."),
+    site: Optional[str] = typer.Option(None, "--site", help="Use a stored site's current version as the database."),
+    data_dir: Optional[Path] = DataDirOpt,
+    tz: Optional[str] = typer.Option(None, "--tz", help="Timezone of local-time formats (dungeon-csv)."),
+    backend: str = typer.Option("auto", "--backend", help="auto, sparse, blas or brute."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Localize every row of TEST against TRAIN (or a site) and print the paper's Table 1."""
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    from dungeon.evaluation.report import write_report
+    from dungeon.evaluation.run import check_same_columns, evaluate_tables
+
+    if (train is None) == (site is None):
+        raise ConfigError("give exactly one of --train FILE or --site NAME", field="train")
+    if not (floor_height > 0):
+        raise ConfigError(f"--floor-height {floor_height}: expected metres > 0", field="floor-height")
+    loc = make_localizer(paper, k, fill, p, weights, transform, backend)
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                  console=console, transient=True, disable=not console.is_terminal) as prog:
+        task = prog.add_task("reading the database", total=None)
+        if site is not None:
+            from dungeon.fingerprints.store import SiteStore
+
+            store = SiteStore.open(data_dir, site, readonly=True)
+            try:
+                db = store.load_table()
+            finally:
+                store.close()
+            test_fmt, tst = _load_table(test, fmt, floor_height, tz)
+        else:
+            train_fmt, db = _load_table(train, fmt, floor_height, tz)
+            prog.update(task, description="reading the test file")
+            test_fmt, tst = _load_table(test, fmt or train_fmt, floor_height, tz)
+            if train_fmt == "uji" and test_fmt == "uji":
+                check_same_columns(db, tst)
+        prog.update(task, description=f"fitting {loc.describe()}")
+        loc.fit(db)
+        prog.update(task, description=f"localizing {len(tst)} queries")
+        ev = evaluate_tables(loc, None, tst, fit=False)
+    m = dict(ev.metrics)
+    m["train"] = str(train) if train else f"site:{site}"
+    m["test"] = str(test)
+    m["params"] = loc.get_params()
+    m["floor_height"] = floor_height
+    m["headline"] = "3d" if paper else "2d"
+    if report is not None:
+        write_report(report, [m], {m["config"]: ev.errors_3d if paper else ev.errors_2d},
+                     ev.truth_times if hasattr(ev, "truth_times") else ev.times,
+                     title=f"{Path(test).name} against {m['train']}", extra={"params": m["params"]})
+        m["report"] = str(report)
+    if as_json:
+        print_json(m)
+        return
+    _print_table([m], f"{Path(test).name} ({m['n']} queries) against {m['train']}")
+    if report is not None:
+        console.print(f"report written to {report}")
+
+
+def _print_table(rows: list[dict], title: str) -> None:
+    """Table 1 layout: statistics down, 3-D and 2-D error (m) across, one pair per configuration."""
+    from rich.table import Table
+
+    t = Table(title=title)
+    t.add_column("statistic")
+    for r in rows:
+        t.add_column(f"{r.get('config', '')}\n3-D", justify="right")
+        t.add_column("2-D", justify="right")
+    for s in ("mean", "std", "median", "max", "min", "p25", "p75"):
+        cells = [s + (" (pop.)" if s == "std" else "")]
+        for r in rows:
+            cells += [_f(r.get(f"{s}_3d")), _f(r.get(f"{s}_2d"))]
+        t.add_row(*cells)
+    for key, label in (("floor_hit_rate", "floor hit %"), ("building_hit_rate", "building hit %"),
+                       ("coverage_measured", "errors inside uncertainty %")):
+        cells = [label]
+        for r in rows:
+            cells += [_p(r.get(key)), ""]
+        t.add_row(*cells)
+    cells = ["queries (unknown)"]
+    for r in rows:
+        cells += [f"{r.get('n')} ({r.get('n_unknown', 0)})", ""]
+    t.add_row(*cells)
+    out.print(t)
+
+
+def _f(v: Any) -> str:
+    return "-" if v is None or v != v else f"{v:.2f}"
+
+
+def _p(v: Any) -> str:
+    return "-" if v is None or v != v else f"{100 * v:.1f}"
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
+    app.command("evaluate")(evaluate)

@@ -1,9 +1,206 @@
-"""CLI commands: freshness (placeholder until its issue lands)."""
+"""CLI commands: keeping a site fresh (health, ageing, merge, versions, rollback)."""
 
 from __future__ import annotations
 
+import json
+import os
+import time
+from pathlib import Path
+from typing import Optional
+
 import typer
+from rich.table import Table
+
+from dungeon.cli.common import DataDirOpt, JsonOpt, SiteOpt, console, out, print_json
+
+
+def _run_folder(base: Path) -> Path:
+    """A fresh timestamped folder under ``base`` with a ``latest`` link pointing at it."""
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+    d = base / stamp
+    n = 1
+    while d.exists():
+        n += 1
+        d = base / f"{stamp}-{n}"
+    d.mkdir(parents=True)
+    link = base / "latest"
+    try:
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        os.symlink(d.name, link)
+    except OSError:
+        pass
+    return d
+
+
+def _fmt(v: object, nd: int = 2) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{nd}f}"
+    return str(v)
+
+
+def health(
+    site: str = SiteOpt,
+    data_dir: Optional[str] = DataDirOpt,
+    survey: Optional[int] = typer.Option(None, "--survey", help="Survey id to check (default: the newest re-survey)."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Report folder (default: <data-dir>/reports/<site>/health/<time>)."),
+    cell: float = typer.Option(4.0, "--cell", help="Area size (m) for the expected-error grid."),
+    radius: float = typer.Option(2.0, "--radius", help="Co-location radius (m) for AP evidence."),
+    shift_db: float = typer.Option(6.0, "--shift-db", help="Median RSSI change (dB) that counts as a shift."),
+    top: int = typer.Option(10, "--top", help="Areas listed in the terminal table."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Changed APs, expected error per area (heatmap) and where to re-survey first."""
+    from dungeon.config import data_dir as resolve
+    from dungeon.fingerprints.store import SiteStore
+    from dungeon.freshness.changes import ChangeParams
+    from dungeon.freshness.health import site_health, write_report
+
+    params = ChangeParams(radius_m=radius, cell_m=cell, shift_db=shift_db).validate()
+    with SiteStore.open(data_dir, site, readonly=True) as store:
+        rep, how = site_health(store, survey, params)
+        folder = report if report is not None else _run_folder(resolve(data_dir) / "reports" / site / "health")
+        files = write_report(rep, store, folder, top=top)
+    d = rep.to_dict()
+    d["report"] = {k: str(v) for k, v in files.items()}
+    if as_json:
+        print_json(d)
+        return
+    s = rep.summary
+    out.print(f"[bold]Site {site}[/]: {s['mode']} against version {s.get('version')}"
+              + (f", survey {s['survey']}" if "survey" in s else "")
+              + f" — {s['scans']} scans, median {_fmt(s['median_m'])} m, p75 {_fmt(s['p75_m'])} m,"
+              f" floor hit {_fmt(s['floor_hit_rate'], 3)}")
+    ch = rep.changed_aps()
+    t = Table(title=f"Changed access points ({len(ch)})")
+    for c in ("BSSID", "SSID", "status", "pairs", "both", "shift dB", "old dBm", "new dBm"):
+        t.add_column(c)
+    for a in ch[:50]:
+        t.add_row(a.bssid, a.ssid, a.status, str(a.pairs), str(a.both), _fmt(a.shift_db, 1),
+                  _fmt(a.old_mean_dbm, 1), _fmt(a.new_mean_dbm, 1))
+    out.print(t)
+    t = Table(title="Areas to re-survey first")
+    for c in ("rank", "area", "scans", "expected m", "p75 m", "age days"):
+        t.add_column(c)
+    for a in rep.ranked_areas()[:top]:
+        t.add_row(str(a.rank), a.label, str(a.scans), _fmt(a.expected_m), _fmt(a.p75_m), _fmt(a.age_days, 1))
+    out.print(t)
+    console.print(f"report: {folder}")
+
+
+def ageing(
+    data: Path = typer.Argument(..., help="UJI long-term dataset folder (its root or db/)."),
+    budget: float = typer.Option(0.2, "--budget", help="Fraction of a month's training fingerprints re-collected, in (0, 1]."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Report folder (default: dungeon-reports/ageing/<time>)."),
+    radius: float = typer.Option(1.0, "--radius", help="Merge: a new fingerprint supersedes older ones within this (m)."),
+    keep_old: bool = typer.Option(False, "--keep-old", help="Merge: add re-collected fingerprints without superseding."),
+    cell: float = typer.Option(2.0, "--cell", help="Area size (m) used to choose what to re-collect."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Fixed vs refreshed vs same-month map error, month by month (UJI long-term protocol)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from dungeon.fingerprints.merge import MergePolicy
+    from dungeon.freshness.ageing import AgeingConfig, ageing_study, plot_ageing
+
+    cfg = AgeingConfig(budget=budget, cell_m=cell, policy=MergePolicy(
+        radius_m=radius, min_age_gap_s=1e15 if keep_old else 86400.0, max_radius_m=max(10.0, radius))).validate()
+    with Progress(TextColumn("ageing study"), BarColumn(), MofNCompleteColumn(), console=console,
+                  transient=True) as bar:
+        task = bar.add_task("months", total=None)
+        res = ageing_study(data, cfg, progress=lambda i, n: bar.update(task, completed=i, total=n))
+    folder = report if report is not None else _run_folder(Path("dungeon-reports") / "ageing")
+    folder.mkdir(parents=True, exist_ok=True)
+    d = res.to_dict()
+    plot = plot_ageing(res, folder / "ageing.png")
+    (folder / "ageing.json").write_text(json.dumps(d, indent=2))
+    lines = ["month,fixed_p75,refreshed_p75,same_month_p75,refreshed_fraction,floor_hit_rate,recollected"]
+    lines += [f"{m.month},{m.fixed_p75},{m.refreshed_p75},{m.same_month_p75},{m.refreshed_fraction},"
+              f"{m.floor_hit_rate},{m.recollected}" for m in res.months]
+    (folder / "ageing.csv").write_text("\n".join(lines) + "\n")
+    d["report"] = {"folder": str(folder), "plot": str(plot)}
+    if as_json:
+        print_json(d)
+        return
+    t = Table(title=f"Ageing ({res.source}): 75th percentile 2-D error (m)")
+    for c in ("month", "fixed", "refreshed", "same month", "re-collected", "floor hit (fixed)"):
+        t.add_column(c, justify="right")
+    for m in res.months:
+        t.add_row(str(m.month), f"{m.fixed_p75:.2f}", f"{m.refreshed_p75:.2f}", f"{m.same_month_p75:.2f}",
+                  f"{m.recollected} ({m.refreshed_fraction:.0%})", f"{m.floor_hit_rate:.3f}")
+    out.print(t)
+    console.print(f"report: {folder}")
+
+
+def merge(
+    site: str = SiteOpt,
+    survey: int = typer.Option(..., "--survey", help="Survey id (in the site frame) to merge."),
+    data_dir: Optional[str] = DataDirOpt,
+    radius: float = typer.Option(2.0, "--radius", help="Newer fingerprints supersede older ones within this (m)."),
+    min_gap_h: float = typer.Option(1.0, "--min-gap-hours", help="Only supersede when newer by at least this."),
+    half_life_days: float = typer.Option(90.0, "--half-life-days", help="Time weight half-life recorded for kept fingerprints."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Merge an aligned survey into the site and publish a new version."""
+    from dungeon.fingerprints.merge import MergePolicy, merge_survey
+    from dungeon.fingerprints.store import SiteStore
+
+    policy = MergePolicy(radius_m=radius, min_age_gap_s=min_gap_h * 3600.0, half_life_days=half_life_days,
+                         max_radius_m=max(10.0, radius))
+    with SiteStore.open(data_dir, site) as store:
+        v = merge_survey(store, survey, policy)
+        info = next(x for x in store.versions() if x["id"] == v)
+    info["meta"].pop("superseded_ids", None)
+    if as_json:
+        print_json({"version": v, "note": info["note"], "fingerprints": info["fingerprints"], "meta": info["meta"]})
+        return
+    out.print(f"published version {v}: {info['note']} ({info['fingerprints']} fingerprints)")
+
+
+def versions(site: str = SiteOpt, data_dir: Optional[str] = DataDirOpt, as_json: bool = JsonOpt) -> None:
+    """The site's published versions (the current one marked)."""
+    from dungeon.fingerprints.store import SiteStore
+
+    with SiteStore.open(data_dir, site, readonly=True) as store:
+        vs = store.versions()
+    for v in vs:
+        v["meta"].pop("superseded_ids", None)
+    if as_json:
+        print_json({"site": site, "versions": vs})
+        return
+    t = Table(title=f"Versions of {site}")
+    for c in ("id", "current", "parent", "created (UTC)", "fingerprints", "note"):
+        t.add_column(c)
+    for v in vs:
+        t.add_row(str(v["id"]), "*" if v["current"] else "", _fmt(v["parent_id"]),
+                  time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(v["created_at"])), str(v["fingerprints"]), v["note"])
+    out.print(t)
+
+
+def rollback(
+    site: str = SiteOpt,
+    version: int = typer.Option(..., "--version", help="Version id to serve again."),
+    data_dir: Optional[str] = DataDirOpt,
+    as_json: bool = JsonOpt,
+) -> None:
+    """Serve an earlier version again (nothing is deleted)."""
+    from dungeon.fingerprints.merge import rollback as do_rollback
+    from dungeon.fingerprints.store import SiteStore
+
+    with SiteStore.open(data_dir, site) as store:
+        do_rollback(store, version)
+    if as_json:
+        print_json({"site": site, "current_version": version})
+        return
+    out.print(f"site {site} now serves version {version}")
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
+    app.command("health")(health)
+    app.command("ageing")(ageing)
+    app.command("merge")(merge)
+    app.command("versions")(versions)
+    app.command("rollback")(rollback)

@@ -1,9 +1,219 @@
-"""CLI commands: ingest (placeholder until its issue lands)."""
+"""CLI commands: ingest (WiFi capture + MultiScan folder), import (tables), info, export."""
 
 from __future__ import annotations
 
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import List, Optional
+
 import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from dungeon.cli.common import DataDirOpt, JsonOpt, SiteOpt, console, out, print_json
+from dungeon.errors import ConfigError
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        console=console, transient=True,
+    )
+
+
+class _Bars:
+    """Adapter from library progress callbacks (what, done, total) to Rich tasks."""
+
+    def __init__(self, progress: Progress) -> None:
+        self.p = progress
+        self.tasks: dict[str, int] = {}
+
+    def __call__(self, what: str, done: int, total: int) -> None:
+        if what not in self.tasks:
+            self.tasks[what] = self.p.add_task(what, total=total)
+        if done % 50 == 0 or done >= total:
+            self.p.update(self.tasks[what], completed=done, total=total)
+
+
+def _utc(t: Optional[float]) -> str:
+    if t is None:
+        return ""
+    return datetime.fromtimestamp(t, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
+
+
+def _fmt(v: object, nd: int = 2) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{nd}f}"
+    return str(v)
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
+
+    @app.command("ingest")
+    def ingest(
+        wifi: Path = typer.Option(..., "--wifi", help="WiFiSignalCapturer CSV (WiFiCapture_*.csv)."),
+        multiscan: Path = typer.Option(..., "--multiscan", help="MultiScan recording folder."),
+        tz: str = typer.Option(..., "--tz", help="The phone's time zone (IANA name, e.g. America/New_York)."),
+        site: str = SiteOpt,
+        data_dir: Optional[Path] = DataDirOpt,
+        clock_offset: Optional[float] = typer.Option(
+            None, "--clock-offset", help="Seconds added to phone times to get iPad times (default: estimate)."),
+        window: float = typer.Option(1.0, "--window", help="Aggregation window in seconds (0 = one fingerprint a scan)."),
+        max_gap: float = typer.Option(0.5, "--max-gap", help="Refuse to interpolate across camera gaps longer than this (s)."),
+        ssid: Optional[List[str]] = typer.Option(None, "--ssid", help="Keep only these networks (repeatable)."),
+        offset_search: float = typer.Option(5.0, "--offset-search", help="Search +-this many seconds when estimating the offset."),
+        check_depth: bool = typer.Option(True, "--check-depth/--no-check-depth", help="Decode the depth streams once to check them."),
+        name: Optional[str] = typer.Option(None, "--name", help="Survey name (default: the recording id)."),
+        allow_duplicate: bool = typer.Option(False, "--allow-duplicate", help="Store even if these files were imported before."),
+        json_out: bool = JsonOpt,
+    ) -> None:
+        """A WiFi capture + a MultiScan recording -> a survey of fingerprints in a site."""
+        from dungeon.survey.assemble import SurveyOptions
+        from dungeon.survey.ingest import prepare_survey, store_survey
+
+        if window < 0 or max_gap <= 0 or offset_search <= 0:
+            raise ConfigError("--window must be >= 0, --max-gap and --offset-search > 0", field="window")
+        t0 = time.perf_counter()
+        opts = SurveyOptions(clock_offset_s=clock_offset, window_s=window, max_gap_s=max_gap, ssids=ssid or None,
+                             offset_search_s=offset_search)
+        with _progress() as p:
+            plan = prepare_survey(wifi, multiscan, tz=tz, options=opts, check_depth=check_depth, progress=_Bars(p))
+        res = store_survey(plan, data_dir, site, allow_duplicate=allow_duplicate, name=name)
+        d = res.as_dict() | {"seconds": time.perf_counter() - t0}
+        if json_out:
+            print_json(d)
+            return
+        st, bl, ck = res.stats["pairing"], res.stats["exact_second_join"], res.stats["clock"]
+        t = Table(title=f"survey {res.survey_ids[0]} in site {site!r} ({res.frame} frame)")
+        t.add_column("")
+        t.add_column("this product", justify="right")
+        t.add_column("original exact-second join", justify="right")
+        t.add_row("rows / scans", f"{st['paired']} of {st['windows']} windows ({st['fresh_scans']} fresh scans)",
+                  f"{bl['rows_joined']} of {bl['ticks']} ticks")
+        t.add_row("pairing error median (s)", _fmt(st["bound_s_median"]), _fmt(bl["error_s_median"]))
+        t.add_row("pairing error max (s)", _fmt(st["bound_s_max"]), _fmt(bl["error_s_max"]))
+        t.add_row("pairing error median (m)", _fmt(st["bound_m_median"]), _fmt(bl["error_m_median"]))
+        t.add_row("pairing error max (m)", _fmt(st["bound_m_max"]), _fmt(bl["error_m_max"]))
+        out.print(t)
+        out.print(f"clock offset {ck['offset_s']:+.2f} s ({ck['method']}, +-{_fmt(ck['uncertainty_s'])} s){' ' + ck['note'] if ck['note'] else ''}")
+        out.print(f"{res.fingerprints} fingerprints, {res.access_points} access points; "
+                  f"{st['outside_trajectory']} windows outside the camera range, {st['refused_gap']} across gaps")
+        if res.version is None:
+            out.print("[yellow]not published:[/] a later survey is in its own frame until `dungeon align` registers it")
+        else:
+            out.print(f"published version {res.version}")
+
+    @app.command("import")
+    def import_(
+        path: Path = typer.Argument(..., help="File or folder to import."),
+        fmt: Optional[str] = typer.Option(None, "--format", help="dungeon-csv, ms-trace, uji, uji-longterm (default: guess)."),
+        site: str = SiteOpt,
+        data_dir: Optional[Path] = DataDirOpt,
+        tz: Optional[str] = typer.Option(None, "--tz", help="Time zone of local times in the file (dungeon-csv default America/New_York)."),
+        fresh_within: float = typer.Option(2.0, "--fresh-within", help="ms-trace: keep readings last seen within this many seconds."),
+        name: Optional[str] = typer.Option(None, "--name", help="Survey name (default: the file name)."),
+        allow_duplicate: bool = typer.Option(False, "--allow-duplicate", help="Store even if this file was imported before."),
+        json_out: bool = JsonOpt,
+    ) -> None:
+        """Import a fingerprint table (original dataset.csv, MS Indoor traces, UJI) into a site."""
+        from dungeon.recordings.base import guess_format
+        from dungeon.survey.ingest import import_table
+
+        t0 = time.perf_counter()
+        f = fmt or guess_format(path)
+        opts = {"fresh_within_s": fresh_within} if f == "ms-trace" else {}
+        with _progress() as p:
+            res = import_table(path, f, data_dir, site, tz=tz, allow_duplicate=allow_duplicate, name=name,
+                               progress=_Bars(p), **opts)
+        d = res.as_dict() | {"seconds": time.perf_counter() - t0}
+        if json_out:
+            print_json(d)
+            return
+        out.print(f"imported {res.fingerprints} fingerprints, {res.access_points} access points from {path} ({f}) "
+                  f"as {len(res.survey_ids)} survey(s) into site {site!r}; published version {res.version} "
+                  f"({d['seconds']:.1f} s)")
+
+    @app.command("info")
+    def info(
+        site: str = SiteOpt,
+        data_dir: Optional[Path] = DataDirOpt,
+        version: Optional[int] = typer.Option(None, "--version", help="A published version (default: current)."),
+        top: int = typer.Option(15, "--top", help="Access points listed in the table (all in --json)."),
+        json_out: bool = JsonOpt,
+    ) -> None:
+        """Surveys, versions, fingerprints, access points, spatial extent and per-AP coverage of a site."""
+        from dungeon.survey.ingest import site_info
+
+        d = site_info(data_dir, site, version=version)
+        if json_out:
+            print_json(d)
+            return
+        out.print(f"site [bold]{site}[/]: version {d['version']}, {d['fingerprints']} fingerprints, "
+                  f"{d['access_points']} access points ({d['stored_fingerprints']} fingerprints stored)")
+        if d["extent"]:
+            lo, hi = d["extent"]["min"], d["extent"]["max"]
+            out.print("extent (site frame, m): " + ", ".join(f"{a} {l:.1f}..{h:.1f}" for a, l, h in zip("xyz", lo, hi)))
+        t = Table(title="surveys")
+        for c in ("id", "name", "format", "frame", "start (UTC)", "fingerprints", "in version"):
+            t.add_column(c)
+        for s in d["surveys"][:40]:
+            t.add_row(str(s["id"]), s["name"], s["format"], s["frame"], _utc(s["start_utc"]), str(s["fingerprints"]), str(s["in_version"]))
+        if len(d["surveys"]) > 40:
+            t.add_row("...", f"{len(d['surveys']) - 40} more", "", "", "", "", "")
+        out.print(t)
+        v = Table(title="versions")
+        for c in ("id", "parent", "fingerprints", "note", "current"):
+            v.add_column(c)
+        for x in d["versions"]:
+            v.add_row(str(x["id"]), str(x["parent_id"] or ""), str(x["fingerprints"]), x["note"], "*" if x["current"] else "")
+        out.print(v)
+        a = Table(title=f"access points (top {top} by coverage)")
+        for c in ("bssid", "ssid", "MHz", "fingerprints", "coverage", "dBm min..max"):
+            a.add_column(c)
+        for r in d["ap_coverage"][:top]:
+            a.add_row(r["bssid"], r["ssid"], str(r["freq"] or ""), str(r["fingerprints"]), f"{100 * r['coverage']:.0f} %",
+                      f"{r['rssi_min']:.0f}..{r['rssi_max']:.0f}")
+        out.print(a)
+
+    @app.command("export")
+    def export(
+        site: str = SiteOpt,
+        data_dir: Optional[Path] = DataDirOpt,
+        fmt: str = typer.Option("dungeon-csv", "--format", help="dungeon-csv (the original dataset.csv), csv or parquet."),
+        output: Path = typer.Option(..., "-o", "--output", help="File to write."),
+        version: Optional[int] = typer.Option(None, "--version", help="A published version (default: current)."),
+        survey: Optional[int] = typer.Option(None, "--survey", help="Only this survey's fingerprints (published or not)."),
+        fill: Optional[str] = typer.Option(
+            None, "--fill", help="dBm for APs not heard; 'none' leaves cells empty (default: empty for dungeon-csv, -100 otherwise)."),
+        tz: Optional[str] = typer.Option(None, "--tz", help="dungeon-csv write_time zone (default: the survey's, else America/New_York)."),
+        json_out: bool = JsonOpt,
+    ) -> None:
+        """Export a site's fingerprints to the original dataset.csv layout, CSV or Parquet."""
+        from dungeon.fingerprints.export import EXPORT_FORMATS, export_table
+        from dungeon.fingerprints.store import SiteStore
+
+        if fmt not in EXPORT_FORMATS:
+            raise ConfigError(f"unknown export format {fmt!r}: expected one of {', '.join(EXPORT_FORMATS)}", field="format")
+        if fill is None:
+            fill_v = None if fmt == "dungeon-csv" else -100.0
+        elif fill.lower() in ("none", "nan", ""):
+            fill_v = None
+        else:
+            try:
+                fill_v = float(fill)
+            except ValueError:
+                raise ConfigError(f"--fill {fill!r}: expected dBm or 'none'", field="fill") from None
+        with SiteStore.open(data_dir, site, readonly=True) as store:
+            table = store.load_table(version, survey_id=survey)
+            zones = {s["timezone"] for s in store.surveys() if s["timezone"]}
+        zone_name = tz or (zones.pop() if len(zones) == 1 else "America/New_York")
+        export_table(table, output, fmt, tz=zone_name, fill=fill_v)
+        d = {"path": str(output), "format": fmt, "fingerprints": len(table), "access_points": len(table.bssids)}
+        if json_out:
+            print_json(d)
+        else:
+            out.print(f"wrote {len(table)} fingerprints x {len(table.bssids)} access points to {output} ({fmt})")

@@ -1,0 +1,55 @@
+"""Build fingerprint tables: sparse scans -> dense table, and a survey's paired windows."""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from dungeon.types import FingerprintTable
+
+
+def dense_table(
+    scans: Sequence[Mapping[str, float]],
+    positions: np.ndarray,
+    *,
+    times: np.ndarray | None = None,
+    floors: np.ndarray | None = None,
+    survey_ids: np.ndarray | None = None,
+    devices: Sequence[str] | None = None,
+    ssids: Mapping[str, str] | None = None,
+    bssids: Sequence[str] | None = None,
+    meta: dict | None = None,
+) -> FingerprintTable:
+    """A FingerprintTable from sparse scans (BSSID -> dBm) and site-frame positions."""
+    cols = list(bssids) if bssids is not None else sorted({b for s in scans for b in s})
+    col = {b: j for j, b in enumerate(cols)}
+    n = len(scans)
+    rssi = np.full((n, len(cols)), np.nan, dtype=np.float32)
+    for i, s in enumerate(scans):
+        for b, v in s.items():
+            j = col.get(b)
+            if j is not None:
+                rssi[i, j] = v
+    return FingerprintTable(
+        bssids=cols, rssi=rssi, positions=np.asarray(positions, dtype=float).reshape(n, 3),
+        floors=np.full(n, -1, np.int64) if floors is None else np.asarray(floors, np.int64),
+        buildings=np.full(n, -1, np.int64),
+        times=np.full(n, np.nan) if times is None else np.asarray(times, float),
+        ids=np.arange(n, dtype=np.int64),
+        survey_ids=None if survey_ids is None else np.asarray(survey_ids, np.int64),
+        devices=None if devices is None else list(devices),
+        ssids=dict(ssids or {}), meta=dict(meta or {}),
+    )
+
+
+def build_from_recordings(wifi, recording, **options) -> "object":
+    """Assemble a survey (see :func:`dungeon.survey.assemble.assemble`) from parsed recordings."""
+    from dungeon.survey.assemble import SurveyOptions, assemble
+
+    return assemble(wifi, recording, SurveyOptions(**options))
+
+
+def drop_unheard(table: FingerprintTable) -> FingerprintTable:
+    """Remove rows that hear no AP at all."""
+    return table.subset(~np.all(np.isnan(table.rssi), axis=1))

@@ -1,0 +1,253 @@
+"""Ageing study: how a fixed map decays month by month, and what a small targeted refresh buys.
+
+For every month m of the UJI long-term dataset (protocol of ``../shared/data/README.md``: train on
+``m/trn01``, test on ``m/tst01..05``, +100 -> -105 dBm, Euclidean 9-NN, floor = most common floor
+of the neighbours, 75th percentile of the 2-D error):
+
+- **fixed**: the month-01 map, never updated;
+- **refreshed**: the previous month's refreshed map, plus at most ``budget`` of month m's training
+  fingerprints, merged with :func:`dungeon.fingerprints.merge.plan_merge` (they supersede older
+  fingerprints within ``policy.radius_m``). *Which* fingerprints are re-collected is chosen by the
+  product before month m's data is looked at: the previous month's test scans are localized against
+  the previous refreshed map (:func:`dungeon.freshness.changes.area_errors`), and the areas with the
+  worst expected error are re-walked first; month m's test set is never used to choose;
+- **same month**: a full map of month m (``m/trn01``).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from dungeon.errors import ConfigError, InputError, NotFoundError
+from dungeon.fingerprints.merge import MergePolicy, plan_merge
+from dungeon.freshness.changes import ChangeParams, area_errors
+from dungeon.freshness.locate import errors_2d, knn_locate
+from dungeon.types import FingerprintTable
+
+_MONTH_RE = re.compile(r"^\d\d$")
+TEST_SETS = (1, 2, 3, 4, 5)
+
+
+@dataclass(frozen=True)
+class AgeingConfig:
+    """Knobs of the study; the defaults are the dataset's protocol and a 20 % refresh budget."""
+
+    budget: float = 0.2
+    k: int = 9
+    fill: float = -105.0
+    cell_m: float = 2.0
+    policy: MergePolicy = field(default_factory=lambda: MergePolicy(radius_m=1.0, min_age_gap_s=86400.0))
+
+    def validate(self) -> "AgeingConfig":
+        """Raise :class:`ConfigError` on a value out of range; returns self."""
+        if not (isinstance(self.budget, (int, float)) and 0.0 < float(self.budget) <= 1.0):
+            raise ConfigError(f"refresh budget {self.budget!r} is outside (0, 1]: expected a fraction "
+                              "of a month's training fingerprints, e.g. 0.2", field="budget")
+        if self.k < 1:
+            raise ConfigError(f"k={self.k} must be at least 1", field="k")
+        if self.cell_m <= 0:
+            raise ConfigError(f"cell_m={self.cell_m} must be positive", field="cell_m")
+        self.policy.validate()
+        return self
+
+
+@dataclass
+class MonthResult:
+    """One month's figures (errors in metres, 2-D, 75th percentile unless named)."""
+
+    month: int
+    fixed_p75: float
+    refreshed_p75: float
+    same_month_p75: float
+    refreshed_fraction: float
+    floor_hit_rate: float  # of the fixed month-01 map (the protocol's ageing figure)
+    refreshed_floor_hit_rate: float
+    same_month_floor_hit_rate: float
+    fixed_median: float
+    refreshed_median: float
+    same_month_median: float
+    recollected: int  # training fingerprints re-collected this month
+    refreshed_map_size: int
+    refreshed_from_month: dict = field(default_factory=dict)  # month -> fingerprints in the refreshed map
+    test_scans: int = 0
+
+
+@dataclass
+class AgeingResult:
+    """All months plus the config used."""
+
+    months: list[MonthResult]
+    config: AgeingConfig
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        """The acceptance JSON: ``{"months": [...], ...}``."""
+        return {
+            "months": [asdict(m) for m in self.months],
+            "config": asdict(self.config),
+            "source": self.source,
+            "total_recollected": int(sum(m.recollected for m in self.months)),
+        }
+
+
+def month_folders(root: str | Path) -> tuple[Path, list[Path]]:
+    """The ``db`` folder and its month folders ``NN/``, each checked for the protocol's files."""
+    p = Path(root)
+    if not p.is_dir():
+        raise NotFoundError("folder not found: expected the UJI long-term dataset (its db/ folder)", path=p)
+    if (p / "db").is_dir() and not any(_MONTH_RE.match(d.name) for d in p.iterdir() if d.is_dir()):
+        p = p / "db"
+    months = sorted(d for d in p.iterdir() if d.is_dir() and _MONTH_RE.match(d.name))
+    if not months:
+        raise InputError("no month folders (01/, 02/, ...) found", path=p)
+    for d in months:
+        needed = ["trn01rss.csv", "trn01crd.csv"] + [f"tst{i:02d}{t}.csv" for i in TEST_SETS for t in ("rss", "crd")]
+        missing = [n for n in needed if not (d / n).is_file()]
+        if missing:
+            raise InputError(
+                f"month {d.name} lacks {', '.join(missing)}: the protocol trains on trn01 and tests on "
+                "tst01..05 (rss and crd files each)", path=d)
+    if months[0].name != "01" and not (p / "01").is_dir():
+        raise InputError("no month 01 folder: the fixed map is month 01's", path=p)
+    return p, months
+
+
+def _concat(a: FingerprintTable, b: FingerprintTable) -> FingerprintTable:
+    """Rows of ``a`` then ``b`` (same AP columns)."""
+    if a.bssids != b.bssids:
+        raise ValueError("tables have different AP columns")
+    sid = lambda t: t.survey_ids if t.survey_ids is not None else np.zeros(len(t), np.int64)  # noqa: E731
+    return FingerprintTable(
+        bssids=list(a.bssids), rssi=np.concatenate([a.rssi, b.rssi]),
+        positions=np.concatenate([a.positions, b.positions]), floors=np.concatenate([a.floors, b.floors]),
+        buildings=np.concatenate([a.buildings, b.buildings]), times=np.concatenate([a.times, b.times]),
+        ids=np.concatenate([a.ids, b.ids]), survey_ids=np.concatenate([sid(a), sid(b)]), meta=dict(a.meta),
+    )
+
+
+def _with_ids(t: FingerprintTable, month: int) -> FingerprintTable:
+    """Ids unique across months: month * 1_000_000 + row; survey id = month."""
+    t.ids = month * 1_000_000 + np.arange(len(t), dtype=np.int64)
+    t.survey_ids = np.full(len(t), month, dtype=np.int64)
+    return t
+
+
+def choose_refresh(
+    current: FingerprintTable,
+    verification: FingerprintTable,
+    candidates: FingerprintTable,
+    budget: float,
+    config: AgeingConfig,
+) -> np.ndarray:
+    """Rows of ``candidates`` to re-collect: whole areas, worst expected error first, within budget.
+
+    ``verification`` are scans with known positions taken *before* the refresh (e.g. last month's
+    check walk); their residual against ``current`` ranks the areas.
+    """
+    limit = int(np.floor(budget * len(candidates) + 1e-9))
+    if limit <= 0:
+        return np.zeros(0, dtype=np.int64)
+    located = knn_locate(current, verification, k=config.k, fill=config.fill)
+    res = errors_2d(located, verification)
+    params = ChangeParams(cell_m=config.cell_m, k=config.k, fill=config.fill)
+    areas = [a for a in area_errors(current, verification.positions, verification.floors, res,
+                                    located.floors == verification.floors, params) if a.scans > 0]
+    areas.sort(key=lambda a: a.rank)
+    cell = np.floor(candidates.positions[:, :2] / config.cell_m).astype(np.int64)
+    chosen: list[int] = []
+    for a in areas:
+        ci, cj = int(round(a.x0 / config.cell_m)), int(round(a.y0 / config.cell_m))
+        rows = np.flatnonzero((candidates.floors == a.floor) & (cell[:, 0] == ci) & (cell[:, 1] == cj))
+        room = limit - len(chosen)
+        if room <= 0:
+            break
+        chosen.extend(rows[:room].tolist())
+    return np.asarray(sorted(chosen), dtype=np.int64)
+
+
+def _p75(e: np.ndarray) -> float:
+    return round(float(np.percentile(e, 75)), 4)
+
+
+def _evaluate(db: FingerprintTable, test: FingerprintTable, config: AgeingConfig) -> tuple[np.ndarray, float]:
+    located = knn_locate(db, test, k=config.k, fill=config.fill)
+    return errors_2d(located, test), float((located.floors == test.floors).mean())
+
+
+def ageing_study(
+    root: str | Path,
+    config: AgeingConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> AgeingResult:
+    """Run the study on every month folder under ``root`` (UJI long-term layout)."""
+    from dungeon.recordings.base import get_reader
+
+    config = (config or AgeingConfig()).validate()
+    db_root, folders = month_folders(root)
+    months = [int(d.name) for d in folders]
+    data = get_reader("uji-longterm").read(db_root, months=months)
+    train = {m: _with_ids(data.train(m, numbers=[1]), m) for m in months}
+    test = {m: data.test(m, numbers=list(TEST_SETS)) for m in months}
+    first = months[0]
+    fixed = train[first]
+    refreshed = fixed
+    out: list[MonthResult] = []
+    for n, m in enumerate(months):
+        chosen = np.zeros(0, dtype=np.int64)
+        if m != first:
+            prev = months[n - 1]
+            chosen = choose_refresh(refreshed, test[prev], train[m], config.budget, config)
+            if len(chosen):
+                plan = plan_merge(refreshed, train[m].subset(chosen), config.policy)
+                pool = _concat(refreshed, train[m].subset(chosen))
+                refreshed = pool.subset(np.isin(pool.ids, plan["members"]))
+        e_fixed, fh_fixed = _evaluate(fixed, test[m], config)
+        e_ref, fh_ref = _evaluate(refreshed, test[m], config)
+        e_same, fh_same = _evaluate(train[m], test[m], config)
+        src, cnt = np.unique(refreshed.survey_ids, return_counts=True)
+        out.append(MonthResult(
+            month=m, fixed_p75=_p75(e_fixed), refreshed_p75=_p75(e_ref), same_month_p75=_p75(e_same),
+            refreshed_fraction=round(len(chosen) / len(train[m]), 4), floor_hit_rate=round(fh_fixed, 4),
+            refreshed_floor_hit_rate=round(fh_ref, 4), same_month_floor_hit_rate=round(fh_same, 4),
+            fixed_median=round(float(np.median(e_fixed)), 4), refreshed_median=round(float(np.median(e_ref)), 4),
+            same_month_median=round(float(np.median(e_same)), 4), recollected=int(len(chosen)),
+            refreshed_map_size=int(len(refreshed)),
+            refreshed_from_month={str(int(s)): int(c) for s, c in zip(src, cnt)}, test_scans=int(len(test[m])),
+        ))
+        if progress:
+            progress(n + 1, len(months))
+    return AgeingResult(out, config, source=str(db_root))
+
+
+def plot_ageing(result: AgeingResult, path: str | Path) -> Path:
+    """The three p75 curves over the months (and the refreshed fraction) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ms = [r.month for r in result.months]
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    ax.plot(ms, [r.fixed_p75 for r in result.months], "o-", label="fixed month-01 map")
+    ax.plot(ms, [r.refreshed_p75 for r in result.months], "s-",
+            label=f"refreshed (≤{result.config.budget:.0%} re-collected a month)")
+    ax.plot(ms, [r.same_month_p75 for r in result.months], "^-", label="full same-month map")
+    ax.set_ylabel("75th percentile 2-D error (m)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title("Fingerprint ageing")
+    ax2.bar(ms, [100 * r.refreshed_fraction for r in result.months], color="tab:orange")
+    ax2.set_ylabel("re-collected (%)")
+    ax2.set_xlabel("month")
+    ax2.set_xticks(ms)
+    fig.tight_layout()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p

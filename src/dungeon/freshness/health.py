@@ -1,0 +1,211 @@
+"""Site health: change detection of a (partial) re-survey against the site, and its report folder.
+
+Which database a survey is compared with:
+
+- a survey not yet in the current version (in the site frame): the current version;
+- a survey already merged (by :func:`dungeon.fingerprints.merge.merge_survey`): the version it was
+  merged into (``base_version`` in the merge's meta), so the comparison sees the old fingerprints it
+  superseded;
+- no survey given: the newest survey that is in the site frame and has a base to compare with;
+  if there is none (a site with a single survey), a leave-one-out self-check of the current
+  version (expected error per area; it cannot see change).
+
+The report folder holds ``health.json`` (everything), ``aps.csv`` (changed APs with evidence),
+``areas.csv`` (ranked areas), ``heatmap.png`` (expected error per area on the floor plan: the site
+asset ``floorplan.png`` with ``meta["world_to_pixel"]``, or ``floorplan-<floor>.png`` per floor;
+else drawn over the fingerprint positions) and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from dungeon.errors import ConflictError, EmptyDatabaseError, InputError, NotFoundError
+from dungeon.fingerprints.merge import merged_version_of
+from dungeon.fingerprints.store import SiteStore
+from dungeon.freshness.changes import ChangeParams, ChangeReport, detect_changes, self_check
+from dungeon.types import FingerprintTable
+
+
+def comparison(store: SiteStore, survey_id: int | None = None) -> tuple[FingerprintTable, FingerprintTable | None, dict]:
+    """(site table to compare with, survey table or None for a self-check, description)."""
+    current = store.current_version()
+    if current is None:
+        raise EmptyDatabaseError(f"site {store.site!r} has no published version yet", field="site")
+    members = store.members()
+    if survey_id is None:
+        for s in reversed(store.surveys()):
+            if s["frame"] != "site" or not s["fingerprints"]:
+                continue
+            ids = store.load_table(survey_id=s["id"]).ids
+            merged = merged_version_of(store, s["id"])
+            if not np.isin(ids, members).any() or (merged and merged["meta"].get("base_version") is not None):
+                survey_id = s["id"]
+                break
+    if survey_id is None:
+        site = store.load_table()
+        return site, None, {"mode": "self-check", "version": current}
+    s = store.survey(int(survey_id))
+    if s["frame"] != "site":
+        raise ConflictError(f"survey {survey_id} is in its own frame: align it into the site frame first",
+                            field="frame")
+    new = store.load_table(survey_id=int(survey_id))
+    if len(new) == 0:
+        raise InputError(f"survey {survey_id} has no fingerprints", field="survey")
+    if not np.isin(new.ids, members).any():
+        base = current
+    else:
+        merged = merged_version_of(store, int(survey_id))
+        base = merged["meta"].get("base_version") if merged else None
+        if base is None:
+            raise ConflictError(
+                f"survey {survey_id} founded the current database: there is no older version to compare "
+                "it with (run health without --survey for a self-check)", field="survey")
+    site = store.load_table(base)
+    site = site.subset(~np.isin(site.ids, new.ids))
+    return site, new, {"mode": "survey", "survey": int(survey_id), "version": base}
+
+
+def site_health(store: SiteStore, survey_id: int | None = None, params: ChangeParams | None = None) -> tuple[ChangeReport, dict]:
+    """The change report of ``survey_id`` (or the newest re-survey, or a self-check) and what was compared."""
+    site, new, how = comparison(store, survey_id)
+    if len(site) == 0:
+        raise EmptyDatabaseError("nothing to compare with: the base version has no other fingerprints")
+    report = detect_changes(site, new, params) if new is not None else self_check(site, params)
+    report.summary.update(how)
+    return report, how
+
+
+# ------------------------------------------------------------------------------------ report
+def _affine(matrix: object) -> np.ndarray:
+    """A stored world_to_pixel (2x3, 3x3 over (x, y, 1); 3x4, 4x4 over (x, y, z, 1)) as 2x3."""
+    m = np.asarray(matrix, dtype=float)
+    if m.shape in ((2, 3), (3, 3)):
+        a = m[:2, :3]
+    elif m.shape in ((3, 4), (4, 4)):
+        a = np.column_stack([m[:2, :2], m[:2, 3]])
+    else:
+        raise InputError(f"world_to_pixel has shape {m.shape}: expected 2x3, 3x3, 3x4 or 4x4",
+                         field="world_to_pixel")
+    if not np.isfinite(a).all() or abs(np.linalg.det(a[:, :2])) < 1e-12:
+        raise InputError("world_to_pixel is not an invertible affine map", field="world_to_pixel")
+    return a
+
+
+def floor_plans(store: SiteStore, floors: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Floor -> (RGB image array, 2x3 world_to_pixel) for the floors that have a stored plan."""
+    from PIL import Image
+
+    out = {}
+    for f in floors:
+        for name in (f"floorplan-{f}.png", "floorplan.png"):
+            try:
+                data, _, meta = store.get_asset(name)
+            except NotFoundError:
+                continue
+            if "world_to_pixel" not in meta:
+                continue
+            with Image.open(io.BytesIO(data)) as im:
+                out[f] = (np.asarray(im.convert("RGB")), _affine(meta["world_to_pixel"]))
+            break
+    return out
+
+
+def plot_heatmap(report: ChangeReport, site: FingerprintTable, path: Path,
+                 plans: dict[int, tuple[np.ndarray, np.ndarray]] | None = None, top: int = 5) -> Path:
+    """Expected error per area, one panel per floor, on the floor plan when there is one."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    plans = plans or {}
+    floors = sorted({a.floor for a in report.areas}) or [0]
+    fig, axes = plt.subplots(1, len(floors), figsize=(6.5 * len(floors), 6), squeeze=False)
+    checked = [a.expected_m for a in report.areas if a.expected_m is not None]
+    vmax = max(checked) if checked else 1.0
+    cmap = plt.get_cmap("RdYlGn_r")
+    for ax, f in zip(axes[0], floors):
+        plan = plans.get(f)
+        to_px = (lambda xy: xy @ plan[1][:, :2].T + plan[1][:, 2]) if plan else (lambda xy: xy)
+        if plan:
+            ax.imshow(plan[0], origin="upper")
+        on = site.floors == f if len(site) else np.zeros(0, bool)
+        if on.any():
+            p = to_px(site.positions[on, :2])
+            ax.scatter(p[:, 0], p[:, 1], s=2, c="0.5", label="site fingerprints", zorder=2)
+        areas = [a for a in report.areas if a.floor == f]
+        polys = [to_px(np.array([[a.x0, a.y0], [a.x1, a.y0], [a.x1, a.y1], [a.x0, a.y1]])) for a in areas]
+        colours = [cmap(a.expected_m / vmax) if a.expected_m is not None else (0.8, 0.8, 0.8, 1.0) for a in areas]
+        ax.add_collection(PolyCollection(polys, facecolors=colours, edgecolors="0.3", alpha=0.55,
+                                         linewidths=0.5, zorder=3))
+        for a, poly in zip(areas, polys):
+            if a.rank <= top:
+                c = poly.mean(axis=0)
+                ax.annotate(f"#{a.rank}", c, ha="center", va="center", fontsize=9, weight="bold", zorder=4)
+        if not plan:
+            ax.set_aspect("equal")
+            ax.autoscale_view()
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel("y (m)")
+        ax.set_title(f"floor {f}: expected error per area (grey: not re-surveyed)")
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, vmax))
+    fig.colorbar(sm, ax=axes[0].tolist(), label="expected 2-D error (m)", shrink=0.8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    with path.open("w", newline="") as fh:
+        if not rows:
+            fh.write("")
+            return
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def write_report(report: ChangeReport, store: SiteStore, out: str | Path, site: FingerprintTable | None = None,
+                 top: int = 10) -> dict[str, Path]:
+    """Write the health report folder; returns the files written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    site = site if site is not None else store.load_table()
+    d = report.to_dict()
+    files = {"json": out / "health.json", "aps": out / "aps.csv", "areas": out / "areas.csv",
+             "heatmap": out / "heatmap.png", "markdown": out / "report.md"}
+    tmp = files["json"].with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(d, indent=2, default=str))
+    tmp.replace(files["json"])
+    _write_csv(files["aps"], [asdict(a) for a in report.changed_aps()])
+    _write_csv(files["areas"], d["areas"])
+    floors = sorted({a.floor for a in report.areas})
+    plot_heatmap(report, site, files["heatmap"], floor_plans(store, floors))
+    lines = [f"# Health of site {store.site!r}", "", f"Mode: {report.summary.get('mode')}; "
+             f"compared with version {report.summary.get('version')}"
+             + (f"; survey {report.summary['survey']}" if "survey" in report.summary else ""), "",
+             f"Scans checked: {report.summary['scans']}, median error {report.summary['median_m']} m, "
+             f"p75 {report.summary['p75_m']} m, floor hit rate {report.summary['floor_hit_rate']}.", "",
+             "## Changed access points", ""]
+    ch = report.changed_aps()
+    if ch:
+        lines += ["| BSSID | status | pairs | both | shift dB |", "|---|---|---|---|---|"]
+        lines += [f"| {a.bssid} | {a.status} | {a.pairs} | {a.both} | {a.shift_db} |" for a in ch]
+    else:
+        lines.append("None detected.")
+    lines += ["", "## Areas to re-survey first", "", "| rank | area | scans | expected error (m) | age (days) |",
+              "|---|---|---|---|---|"]
+    for a in report.ranked_areas()[:top]:
+        lines.append(f"| {a.rank} | {a.label} | {a.scans} | {a.expected_m} | {a.age_days} |")
+    lines += ["", "![expected error per area](heatmap.png)", ""]
+    files["markdown"].write_text("\n".join(lines))
+    return files

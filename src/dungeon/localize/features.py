@@ -1,0 +1,142 @@
+"""From readings to vectors: the AP vocabulary of a database and signal representations.
+
+Every representation is stored *shifted* so that "not heard" is exactly 0: ``v = T(r) - T(fill)``.
+Minkowski distances do not change under a common shift, so distances equal those between the
+filled vectors ``T(r or fill)``, and the vectors are sparse (a scan hears ~15 of hundreds of APs).
+
+Transforms (Torres-Sospedra et al. 2015, "Comprehensive analysis of distance and similarity
+measures for Wi-Fi fingerprinting indoor positioning systems"):
+
+- ``dbm``: the raw dBm, missing = ``fill`` (the paper's choice).
+- ``exponential``: ``exp((r - fill) / alpha)`` (strong signals dominate), alpha = 24.
+- ``powed``: ``((r - fill) / -fill) ** beta``, beta = e.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from dungeon.errors import ConfigError, InputError
+from dungeon.types import FingerprintTable, Reading, Scan
+
+RSSI_MIN = -130.0  #: lowest accepted dBm
+RSSI_MAX = 0.0  #: highest accepted dBm
+TRANSFORMS = ("dbm", "exponential", "powed")
+
+
+@dataclass(frozen=True, slots=True)
+class SignalTransform:
+    """A signal representation, shifted so that 'not heard' is 0."""
+
+    kind: str = "dbm"
+    fill: float = -100.0
+    alpha: float = 24.0
+    beta: float = math.e
+
+    def __post_init__(self) -> None:
+        if self.kind not in TRANSFORMS:
+            raise ConfigError(f"unknown transform {self.kind!r}: expected one of {', '.join(TRANSFORMS)}",
+                              field="transform")
+        if not (math.isfinite(self.fill) and RSSI_MIN - 50 <= self.fill <= RSSI_MAX):
+            raise ConfigError(f"fill {self.fill!r} out of range: expected a dBm value below 0",
+                              field="fill")
+
+    def apply(self, rssi: np.ndarray) -> np.ndarray:
+        """dBm (NaN = not heard) -> shifted representation (float64, 0 = not heard)."""
+        r = np.asarray(rssi, dtype=np.float64)
+        heard = ~np.isnan(r)
+        out = np.zeros(r.shape)
+        x = r[heard]
+        if self.kind == "dbm":
+            out[heard] = x - self.fill
+        elif self.kind == "exponential":
+            out[heard] = np.expm1((np.maximum(x, self.fill) - self.fill) / self.alpha)
+        else:  # powed
+            out[heard] = ((np.maximum(x, self.fill) - self.fill) / -self.fill) ** self.beta
+        return out
+
+
+class ApVocabulary:
+    """The database's access points: BSSID (case-insensitive) -> column index."""
+
+    __slots__ = ("bssids", "index")
+
+    def __init__(self, bssids: Iterable[str]) -> None:
+        self.bssids = [str(b).strip().lower() for b in bssids]
+        self.index = {b: i for i, b in enumerate(self.bssids)}
+        if len(self.index) != len(self.bssids):
+            seen: set[str] = set()
+            dup = next(b for b in self.bssids if b in seen or seen.add(b))
+            raise InputError("duplicate access point in the database", field=dup)
+
+    def __len__(self) -> int:
+        return len(self.bssids)
+
+    def columns_of(self, bssids: Iterable[str]) -> np.ndarray:
+        """For each name, its column here or -1 when the database never saw it."""
+        get = self.index.get
+        return np.fromiter((get(str(b).strip().lower(), -1) for b in bssids), dtype=np.int64)
+
+    def encode(self, scan: Any) -> tuple[np.ndarray, np.ndarray, int]:
+        """A scan -> (columns, dBm) of the known APs heard, and the number of APs in the scan.
+
+        Accepts a mapping BSSID -> dBm, a :class:`Scan`, or pairs / :class:`Reading` objects.
+        Raises :class:`InputError` for duplicate BSSIDs and NaN or out-of-range RSSI.
+        """
+        items = _items(scan)
+        get = self.index.get
+        cols: list[int] = []
+        vals: list[float] = []
+        seen: set[str] = set()
+        for b, v in items:
+            key = b.lower() if b.__class__ is str else str(b).strip().lower()
+            if key in seen:
+                raise InputError("duplicate BSSID in one scan", field=key)
+            seen.add(key)
+            if not (RSSI_MIN <= v <= RSSI_MAX):  # False for NaN too
+                raise InputError(f"RSSI {v!r} out of range: expected dBm in [{RSSI_MIN:g}, {RSSI_MAX:g}]",
+                                 field=key)
+            c = get(key)
+            if c is not None:
+                cols.append(c)
+                vals.append(v)
+        return np.array(cols, dtype=np.int64), np.array(vals, dtype=np.float64), len(seen)
+
+
+def _items(scan: Any) -> list[tuple[str, float]]:
+    """Normalise a scan to (bssid, rssi) pairs without merging duplicates."""
+    if isinstance(scan, Scan):
+        return [(r.bssid, _num(r.rssi, r.bssid)) for r in scan.readings]
+    if isinstance(scan, Mapping):
+        return [(b, _num(v, b)) for b, v in scan.items()]
+    out = []
+    for it in scan:
+        if isinstance(it, Reading):
+            out.append((it.bssid, _num(it.rssi, it.bssid)))
+        else:
+            b, v = it
+            out.append((b, _num(v, b)))
+    return out
+
+
+def _num(v: Any, b: Any) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"RSSI {v!r} is not a number", field=str(b)) from None
+
+
+def check_table_rssi(table: FingerprintTable, what: str = "table") -> None:
+    """Raise :class:`InputError` when a table holds an RSSI outside the accepted range."""
+    r = table.rssi
+    heard = ~np.isnan(r)
+    bad = heard & ~((r >= RSSI_MIN) & (r <= RSSI_MAX))
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise InputError(f"{what}: RSSI {float(r[i, j])!r} out of range in row {int(i)}: expected dBm "
+                         f"in [{RSSI_MIN:g}, {RSSI_MAX:g}]", field=table.bssids[j],
+                         path=table.meta.get("source"))

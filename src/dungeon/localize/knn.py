@@ -1,0 +1,454 @@
+"""The k-NN fingerprint localizer (estimator style: ``fit`` on a table, ``predict`` on scans).
+
+Distance: Minkowski ``p`` between filled signal vectors (missing AP = ``fill`` dBm), computed on the
+shifted sparse representation of :mod:`dungeon.localize.features` (not heard = 0)::
+
+    D(q, x) = sum_a |q_a - x_a|^p
+            = sum_{a heard by q} |q_a|^p + sum_a |x_a|^p
+              + sum_{a heard by both} (|q_a - x_a|^p - |q_a|^p - |x_a|^p)
+
+so one query reads only the database columns of the APs it heard. Backends (same neighbours,
+asserted by a test): ``sparse`` (that formula; single queries and any p), ``blas`` (p = 2 only,
+batches as one matrix product), ``brute`` (plain sum over all columns; the reference), ``auto``.
+Ties in distance go to the first database row in table order (the original code's rule).
+In dBm with integer readings every backend is exact in float64, so ties are exact too.
+
+Estimate: (weighted) mean of the k neighbours' positions; floor and building by (weighted) vote,
+ties to the label of the nearer neighbour; with ``restrict_to_vote`` only the neighbours on the
+voted building/floor are averaged. Uncertainty: see :mod:`dungeon.localize.uncertainty`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from dungeon.errors import ConfigError, EmptyDatabaseError, InputError
+from dungeon.localize.base import Estimate, Neighbour
+from dungeon.localize.features import ApVocabulary, SignalTransform, check_table_rssi
+from dungeon.types import FingerprintTable
+
+BACKENDS = ("auto", "sparse", "blas", "brute")
+_CHUNK = 256  # queries per dense block in batch backends
+
+
+@dataclass(slots=True)
+class Neighbours:
+    """k-NN result for a batch: row indices into the fitted table and Minkowski distances."""
+
+    rows: np.ndarray  # (n, k) int64, -1 where the query was unknown
+    distances: np.ndarray  # (n, k) float64, NaN where unknown
+    aps_used: np.ndarray  # (n,) int64 known APs heard by each query
+
+
+class KNNLocalizer:
+    """k-NN over WiFi fingerprints. ``__init__`` only stores parameters (see module docs)."""
+
+    def __init__(
+        self,
+        k: int = 1,
+        p: float = 2.0,
+        weights: str = "uniform",
+        fill: float = -100.0,
+        transform: str = "dbm",
+        alpha: float = 24.0,
+        beta: float = math.e,
+        drop_empty_rows: bool = False,
+        restrict_to_vote: bool = False,
+        backend: str = "auto",
+        calibrate: bool = True,
+        coverage: float = 0.68,
+        calibration_leave_out_s: float = 30.0,
+    ) -> None:
+        self.k = k
+        self.p = p
+        self.weights = weights
+        self.fill = fill
+        self.transform = transform
+        self.alpha = alpha
+        self.beta = beta
+        self.drop_empty_rows = drop_empty_rows
+        self.restrict_to_vote = restrict_to_vote
+        self.backend = backend
+        self.calibrate = calibrate
+        self.coverage = coverage
+        self.calibration_leave_out_s = calibration_leave_out_s
+
+    # ------------------------------------------------------------------ parameters
+    def get_params(self) -> dict[str, Any]:
+        """The constructor parameters."""
+        return {n: getattr(self, n) for n in (
+            "k", "p", "weights", "fill", "transform", "alpha", "beta", "drop_empty_rows",
+            "restrict_to_vote", "backend", "calibrate", "coverage", "calibration_leave_out_s")}
+
+    def set_params(self, **params: Any) -> "KNNLocalizer":
+        """Change parameters (refit afterwards)."""
+        for n, v in params.items():
+            if n not in self.get_params():
+                raise ConfigError(f"unknown parameter {n!r}", field=n)
+            setattr(self, n, v)
+        return self
+
+    def __repr__(self) -> str:
+        return "KNNLocalizer(" + ", ".join(f"{n}={v!r}" for n, v in self.get_params().items()) + ")"
+
+    def describe(self) -> str:
+        """A short human-readable summary of the configuration."""
+        parts = [f"k={self.k}", f"p={self.p:g}", self.weights, f"fill={self.fill:g}", self.transform]
+        if self.drop_empty_rows:
+            parts.append("drop-empty")
+        if self.restrict_to_vote:
+            parts.append("vote-restricted")
+        return " ".join(parts)
+
+    def _check_params(self) -> None:
+        if not isinstance(self.k, (int, np.integer)) or self.k < 1:
+            raise ConfigError(f"k={self.k!r}: expected an integer >= 1", field="k")
+        if not (isinstance(self.p, (int, float)) and math.isfinite(self.p) and self.p >= 1):
+            raise ConfigError(f"p={self.p!r}: expected a Minkowski exponent >= 1", field="p")
+        if self.weights not in ("uniform", "distance"):
+            raise ConfigError(f"weights={self.weights!r}: expected 'uniform' or 'distance'",
+                              field="weights")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend={self.backend!r}: expected one of {', '.join(BACKENDS)}",
+                              field="backend")
+        if self.backend == "blas" and self.p != 2:
+            raise ConfigError("backend 'blas' needs p = 2", field="backend")
+        if not 0 < self.coverage < 1:
+            raise ConfigError(f"coverage={self.coverage!r}: expected a probability in (0, 1)",
+                              field="coverage")
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, table: FingerprintTable) -> "KNNLocalizer":
+        """Learn the AP vocabulary and vectors of ``table``; calibrate the uncertainty."""
+        self._check_params()
+        self.transform_ = SignalTransform(self.transform, float(self.fill), self.alpha, self.beta)
+        if len(table) == 0:
+            raise EmptyDatabaseError("the fingerprint database is empty: nothing to localize against")
+        check_table_rssi(table, "database")
+        heard = ~np.isnan(table.rssi)
+        keep_cols = heard.any(axis=0)  # vocabulary = APs the database heard
+        rows = np.arange(len(table))
+        if self.drop_empty_rows:
+            rows = rows[heard.any(axis=1)]
+        if len(rows) == 0 or not keep_cols.any():
+            raise EmptyDatabaseError("no fingerprint of the database heard any access point")
+        if self.k > len(rows):
+            raise ConfigError(f"k={self.k} is larger than the database ({len(rows)} fingerprints)",
+                              field="k")
+        rssi = table.rssi[np.ix_(rows, np.flatnonzero(keep_cols))]
+        self.vocabulary_ = ApVocabulary(np.asarray(table.bssids)[keep_cols])
+        X = self.transform_.apply(rssi)  # (N, A) float64, 0 = not heard
+        self.X_ = X
+        self.rowpow_ = _pow(X, self.p).sum(axis=1)
+        # column-compressed copy: for each AP the rows that heard it and their values
+        nz_rows, nz_cols = np.nonzero(X.T)
+        self.col_ptr_ = np.concatenate([[0], np.cumsum(np.bincount(nz_rows, minlength=X.shape[1]))])
+        self.col_rows_ = nz_cols.astype(np.intp)
+        self.col_vals_ = X.T[nz_rows, nz_cols]
+        self.col_pow_ = _pow(self.col_vals_, self.p)
+        self.positions_ = np.asarray(table.positions, dtype=np.float64)[rows]
+        self.floors_ = np.asarray(table.floors, dtype=np.int64)[rows]
+        self.buildings_ = np.asarray(table.buildings, dtype=np.int64)[rows]
+        self.ids_ = np.asarray(table.ids, dtype=np.int64)[rows]
+        self.times_ = np.asarray(table.times, dtype=np.float64)[rows]
+        self.survey_ids_ = None if table.survey_ids is None else np.asarray(table.survey_ids)[rows]
+        self.table_rows_ = rows
+        self.n_fingerprints_ = len(rows)
+        self.multi_floor_ = len(np.unique(self.floors_)) > 1
+        self.multi_building_ = len(np.unique(self.buildings_)) > 1
+        self.uncertainty_ = None
+        if self.calibrate:
+            from dungeon.localize.uncertainty import UncertaintyModel
+
+            self.uncertainty_ = UncertaintyModel.fit_internal(self, self.coverage,
+                                                             self.calibration_leave_out_s)
+        return self
+
+    def _fitted(self) -> None:
+        if not hasattr(self, "X_"):
+            raise ConfigError("the localizer is not fitted: call fit(table) first")
+
+    # ------------------------------------------------------------------ encoding
+    def _encode_scan(self, scan: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(columns, shifted values) of the known APs a scan heard (validated)."""
+        cols, dbm, _ = self.vocabulary_.encode(scan)
+        vals = self.transform_.apply(dbm)
+        keep = vals != 0
+        if not keep.all():
+            cols, vals = cols[keep], vals[keep]
+        return cols, vals
+
+    def _encode_table(self, table: FingerprintTable) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Each row of a table as (columns, shifted values) in this vocabulary."""
+        check_table_rssi(table, "query table")
+        cols = self.vocabulary_.columns_of(table.bssids)
+        known = cols >= 0
+        r = table.rssi[:, known]
+        v = self.transform_.apply(r)
+        cmap = cols[known]
+        out = []
+        for row in v:
+            nz = np.flatnonzero(row)
+            out.append((cmap[nz], row[nz]))
+        return out
+
+    def _encode_many(self, scans: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+        if isinstance(scans, FingerprintTable):
+            return self._encode_table(scans)
+        out = []
+        for i, s in enumerate(scans):
+            try:
+                out.append(self._encode_scan(s))
+            except InputError as exc:
+                raise InputError(f"scan {i}: {exc.message}", field=exc.field) from None
+        return out
+
+    # ------------------------------------------------------------------ distances
+    def _sparse_dist(self, cols: np.ndarray, vals: np.ndarray) -> np.ndarray:
+        """p-th power distances of one encoded query to every row (reads only its columns)."""
+        ptr = self.col_ptr_
+        starts = ptr[cols]
+        lengths = ptr[cols + 1] - starts
+        total = int(lengths.sum())
+        if total:
+            offs = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths) + np.arange(total)
+            rows = self.col_rows_[offs]
+            sv = np.repeat(vals, lengths)
+            xv = self.col_vals_[offs]
+            if self.p == 2:
+                corr = -2.0 * sv * xv
+            else:
+                corr = _pow(sv - xv, self.p) - _pow(sv, self.p) - self.col_pow_[offs]
+            d = np.bincount(rows, corr, minlength=self.n_fingerprints_)
+            d += self.rowpow_
+        else:
+            d = self.rowpow_.copy()
+        d += _pow(vals, self.p).sum()
+        return d
+
+    def _dense_queries(self, enc: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        Q = np.zeros((len(enc), self.X_.shape[1]))
+        for i, (c, v) in enumerate(enc):
+            Q[i, c] = v
+        return Q
+
+    def _block_dist(self, enc: Sequence[tuple[np.ndarray, np.ndarray]], backend: str) -> np.ndarray:
+        """(n, N) p-th power distances for a block of encoded queries."""
+        if backend == "sparse":
+            return np.vstack([self._sparse_dist(c, v) for c, v in enc])
+        Q = self._dense_queries(enc)
+        if backend == "blas":
+            qn = np.einsum("ij,ij->i", Q, Q)
+            d = Q @ self.X_.T
+            d *= -2.0
+            d += qn[:, None]
+            d += self.rowpow_[None, :]
+            return d
+        # brute: the plain definition over every column
+        return np.stack([_pow(q[None, :] - self.X_, self.p).sum(axis=1) for q in Q])
+
+    def _pick_backend(self, n: int) -> str:
+        if self.backend != "auto":
+            return self.backend
+        if self.p != 2 or n < 8:
+            return "sparse"
+        # dense GEMM pays when scans are dense relative to the vocabulary
+        density = len(self.col_rows_) / max(1, self.X_.size)
+        return "blas" if density > 0.08 else "sparse"
+
+    def kneighbors(self, scans: Any, k: int | None = None, backend: str | None = None,
+                   exclude: Any = None) -> Neighbours:
+        """The k nearest rows of each scan (rows into the fitted table, distances)."""
+        self._fitted()
+        k = self.k if k is None else int(k)
+        if k < 1 or k > self.n_fingerprints_:
+            raise ConfigError(f"k={k} must be in [1, {self.n_fingerprints_}] (database size)", field="k")
+        enc = self._encode_many(scans)
+        return self._kneighbors_encoded(enc, k, backend or self._pick_backend(len(enc)), exclude)
+
+    def _kneighbors_encoded(self, enc: list, k: int, backend: str, exclude: Any = None) -> Neighbours:
+        n = len(enc)
+        rows = np.full((n, k), -1, dtype=np.int64)
+        dist = np.full((n, k), np.nan)
+        aps = np.array([len(c) for c, _ in enc], dtype=np.int64)
+        known = np.flatnonzero(aps > 0)
+        for s in range(0, len(known), _CHUNK):
+            blk = known[s:s + _CHUNK]
+            D = self._block_dist([enc[i] for i in blk], backend)
+            if exclude is not None:
+                for j, i in enumerate(blk):
+                    ex = exclude(i)
+                    if ex is not None:
+                        D[j, ex] = np.inf
+            r = _topk(D, k)
+            rows[blk] = r
+            dist[blk] = _root(np.take_along_axis(D, r, axis=1), self.p)
+        return Neighbours(rows, dist, aps)
+
+    # ------------------------------------------------------------------ estimates
+    def _weights(self, d: np.ndarray) -> np.ndarray:
+        if self.weights == "uniform":
+            return np.ones_like(d)
+        return 1.0 / np.maximum(d, 1e-9)
+
+    def _estimate_arrays(self, nb: Neighbours, k: int) -> dict[str, np.ndarray]:
+        """Positions, floors, buildings from neighbours (first k columns)."""
+        n = len(nb.rows)
+        pos = np.full((n, 3), np.nan)
+        floors = np.full(n, -1, dtype=np.int64)
+        blds = np.full(n, -1, dtype=np.int64)
+        ok = nb.rows[:, 0] >= 0
+        r = nb.rows[ok, :k]
+        w = self._weights(nb.distances[ok, :k])
+        f = self.floors_[r]
+        b = self.buildings_[r]
+        bv = _vote(b, w)
+        fv = _vote(f, w * (b == bv[:, None]))  # floor among the voted building's neighbours
+        mask = np.ones_like(w, dtype=bool)
+        if self.restrict_to_vote:
+            mask = (b == bv[:, None]) & (f == fv[:, None])
+        ww = w * mask
+        pos[ok] = np.einsum("nk,nkd->nd", ww, self.positions_[r]) / ww.sum(axis=1, keepdims=True)
+        floors[ok] = fv
+        blds[ok] = bv
+        return {"positions": pos, "floors": floors, "buildings": blds, "known": ok}
+
+    def predict_arrays(self, scans: Any, backend: str | None = None,
+                       exclude: Callable[[int], np.ndarray | None] | None = None) -> dict[str, np.ndarray]:
+        """Batch estimates as arrays: positions (n,3), floors, buildings, known, uncertainty_m.
+
+        ``exclude(i)`` may return a boolean mask over the fitted rows that query i must not use
+        (leave-out protocols).
+        """
+        self._fitted()
+        enc = self._encode_many(scans)
+        m = self._search_k()
+        nb = self._kneighbors_encoded(enc, m, backend or self._pick_backend(len(enc)), exclude)
+        est = self._estimate_arrays(nb, self.k)
+        est["neighbours"] = nb
+        est["uncertainty_m"] = (self.uncertainty_.predict(self, nb, est["positions"])
+                                if self.uncertainty_ is not None else np.full(len(enc), np.nan))
+        est["aps_used"] = nb.aps_used
+        return est
+
+    def _search_k(self) -> int:
+        from dungeon.localize.uncertainty import SPREAD_NEIGHBOURS
+
+        m = self.k
+        if self.uncertainty_ is not None:
+            m = max(m, SPREAD_NEIGHBOURS)
+        return min(m, self.n_fingerprints_)
+
+    def predict(self, scans: Sequence[Mapping[str, float]] | FingerprintTable,
+                backend: str | None = None) -> list[Estimate]:
+        """One :class:`Estimate` per scan (an explicit unknown when no AP is known)."""
+        a = self.predict_arrays(scans, backend)
+        return [self._make_estimate(a, i) for i in range(len(a["known"]))]
+
+    def _make_estimate(self, a: dict, i: int) -> Estimate:
+        nb: Neighbours = a["neighbours"]
+        if not a["known"][i]:
+            return Estimate.unknown("no access point of the scan is in the database",
+                                    int(nb.aps_used[i]))
+        k = self.k
+        d = nb.distances[i, :k]
+        w = self._weights(d)
+        w = w / w.sum()
+        neigh = tuple(Neighbour(int(self.ids_[r]), float(dd), float(ww))
+                      for r, dd, ww in zip(nb.rows[i, :k], d, w))
+        return Estimate(True, a["positions"][i].copy(), int(a["floors"][i]), int(a["buildings"][i]),
+                        float(a["uncertainty_m"][i]), neigh, int(nb.aps_used[i]))
+
+    def predict_one(self, scan: Any) -> Estimate:
+        """One scan, sparse fast path."""
+        self._fitted()
+        cols, vals = self._encode_scan(scan)
+        if len(cols) == 0:
+            return Estimate.unknown("no access point of the scan is in the database", 0)
+        m = self._search_k()
+        d = self._sparse_dist(cols, vals)
+        if m == 1:
+            r = np.array([int(np.argmin(d))])
+        else:
+            r = _topk(d[None, :], m)[0]
+        nb = Neighbours(r[None, :], _root(d[r], self.p)[None, :], np.array([len(cols)]))
+        a = self._estimate_arrays(nb, self.k)
+        a["neighbours"] = nb
+        a["uncertainty_m"] = (self.uncertainty_.predict(self, nb, a["positions"])
+                              if self.uncertainty_ is not None else np.array([np.nan]))
+        return self._make_estimate(a, 0)
+
+
+# ---------------------------------------------------------------------- helpers
+
+def _pow(x: np.ndarray, p: float) -> np.ndarray:
+    if p == 2:
+        return x * x
+    if p == 1:
+        return np.abs(x)
+    return np.abs(x) ** p
+
+
+def _root(d: np.ndarray, p: float) -> np.ndarray:
+    d = np.maximum(d, 0.0)
+    if p == 2:
+        return np.sqrt(d)
+    if p == 1:
+        return d
+    return d ** (1.0 / p)
+
+
+def _topk(D: np.ndarray, k: int) -> np.ndarray:
+    """Column indices of the k smallest per row, ordered by (value, index): ties to the first row."""
+    n, N = D.shape
+    if k == 1:
+        return np.argmin(D, axis=1)[:, None]
+    if k >= N:
+        return np.argsort(D, axis=1, kind="stable")[:, :k]
+    part = np.sort(np.argpartition(D, k - 1, axis=1)[:, :k], axis=1)
+    vals = np.take_along_axis(D, part, axis=1)
+    out = np.take_along_axis(part, np.argsort(vals, axis=1, kind="stable"), axis=1)
+    kth = vals.max(axis=1)
+    ties = np.flatnonzero((D <= kth[:, None]).sum(axis=1) > k)
+    for i in ties:  # the k-th value is shared with rows outside the partition: take the first
+        cand = np.flatnonzero(D[i] <= kth[i])
+        out[i] = cand[np.argsort(D[i, cand], kind="stable")[:k]]
+    return out
+
+
+def _vote(labels: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted majority label per row; ties go to the label of the earliest (nearest) neighbour."""
+    n, k = labels.shape
+    if k == 1:
+        return labels[:, 0].copy()
+    same = labels[:, :, None] == labels[:, None, :]  # (n, k, k)
+    score = np.einsum("nij,nj->ni", same, w)
+    best = score.max(axis=1, keepdims=True)
+    first = np.argmax(score >= best * (1 - 1e-12), axis=1)  # earliest neighbour with top score
+    return labels[np.arange(n), first]
+
+
+# ---------------------------------------------------------------------- presets
+
+def paper_localizer(**overrides: Any) -> KNNLocalizer:
+    """The paper's configuration: 1-NN, Euclidean on dBm, missing = -100 (report 3-D error)."""
+    params: dict[str, Any] = dict(k=1, p=2.0, weights="uniform", fill=-100.0, transform="dbm")
+    params.update(overrides)
+    return KNNLocalizer(**params)
+
+
+def best_localizer(**overrides: Any) -> KNNLocalizer:
+    """The recommended configuration (measured on the four benchmark protocols; see README).
+
+    Powed signal representation (beta = e), 5 neighbours weighted by inverse signal distance,
+    database rows that heard nothing dropped, position averaged over the neighbours on the voted
+    building and floor.
+    """
+    params: dict[str, Any] = dict(k=5, p=2.0, weights="distance", fill=-105.0, transform="powed",
+                                  drop_empty_rows=True, restrict_to_vote=True)
+    params.update(overrides)
+    return KNNLocalizer(**params)

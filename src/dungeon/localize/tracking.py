@@ -1,0 +1,238 @@
+"""Tracking: a Kalman filter smoothing a stream of per-scan position estimates.
+
+Model (per horizontal axis, state ``[x, y, vx, vy]`` in the site frame):
+
+- **Constant velocity** with white-noise acceleration. The acceleration density ``q`` comes from
+  the walking speed: a walker changes velocity by about ``walking_speed_mps`` within
+  ``manoeuvre_s`` seconds, so ``q = walking_speed**2 / manoeuvre_s`` (m^2/s^3). The discrete
+  process noise over ``dt`` is ``q * [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` per axis. The velocity
+  is clamped to ``max_speed_mps`` so a bad run of fixes cannot fling the track.
+- **Measurement noise** from the localizer's ``Estimate.uncertainty_m``: that radius is read as
+  the ``uncertainty_quantile`` (default 68 %) circle of a 2-D Gaussian, so the per-axis sigma is
+  ``uncertainty_m / sqrt(-2 ln(1 - quantile))``; a missing uncertainty uses
+  ``default_uncertainty_m``.
+- **Outliers** are gated by the squared Mahalanobis distance of the innovation against the
+  chi-square quantile ``gate_chi2`` (2 dof; 13.8 = 99.9 %). A rejected fix leaves the state as
+  predicted. After ``max_rejections`` rejections in a row the track is considered lost and is
+  reset to the newest fix (the filter, not the world, was wrong).
+- **Gaps**: a scan more than ``max_gap_s`` after the previous one resets the track (a constant
+  velocity extrapolated over minutes means nothing).
+- **Floors**: a fix on another floor is treated as an outlier until ``floor_switch_after`` fixes
+  in a row agree on the new floor; then the track resets there.
+- "Unknown" estimates only advance the prediction (the answer says so, ``status='predict'``).
+
+The reported ``uncertainty_m`` of a track point uses the same quantile as the input, from the
+larger eigenvalue of the position covariance, so smoothed and raw radii are comparable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from dungeon.errors import ConfigError, InputError
+from dungeon.localize.base import Estimate
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerConfig:
+    """Parameters of :class:`Tracker` (defaults for a person walking indoors)."""
+
+    walking_speed_mps: float = 1.4
+    manoeuvre_s: float = 2.0
+    max_speed_mps: float = 3.0
+    uncertainty_quantile: float = 0.68
+    default_uncertainty_m: float = 5.0
+    min_uncertainty_m: float = 0.5
+    gate_chi2: float = 13.8
+    max_rejections: int = 3
+    max_gap_s: float = 30.0
+    floor_switch_after: int = 2
+
+    def __post_init__(self) -> None:
+        checks = {
+            "walking_speed_mps": self.walking_speed_mps > 0,
+            "manoeuvre_s": self.manoeuvre_s > 0,
+            "max_speed_mps": self.max_speed_mps > 0,
+            "uncertainty_quantile": 0 < self.uncertainty_quantile < 1,
+            "default_uncertainty_m": self.default_uncertainty_m > 0,
+            "min_uncertainty_m": self.min_uncertainty_m > 0,
+            "gate_chi2": self.gate_chi2 > 0,
+            "max_rejections": self.max_rejections >= 1,
+            "max_gap_s": self.max_gap_s > 0,
+            "floor_switch_after": self.floor_switch_after >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok or not math.isfinite(float(getattr(self, name))):
+                raise ConfigError(f"tracker setting {name}={getattr(self, name)!r} is out of range", field=name)
+
+    @property
+    def sigma_per_radius(self) -> float:
+        """Per-axis sigma of a 2-D Gaussian whose ``uncertainty_quantile`` circle has radius 1."""
+        return 1.0 / math.sqrt(-2.0 * math.log(1.0 - self.uncertainty_quantile))
+
+
+@dataclass(frozen=True, slots=True)
+class TrackPoint:
+    """The smoothed state after one scan."""
+
+    time: float
+    position: np.ndarray  # (3,) site frame; z copied from the latest accepted fix
+    velocity: np.ndarray  # (2,) m/s
+    uncertainty_m: float  # radius at the config's quantile
+    floor: int
+    status: str  # 'init' | 'update' | 'outlier' | 'predict' | 'reset'
+    mahalanobis2: float = float("nan")  # squared innovation distance of the fix (NaN if none)
+
+    def as_dict(self) -> dict:
+        """JSON-friendly form."""
+        return {
+            "time": self.time,
+            "position": [float(v) for v in self.position],
+            "velocity": [float(v) for v in self.velocity],
+            "uncertainty_m": float(self.uncertainty_m),
+            "floor": int(self.floor),
+            "status": self.status,
+            "mahalanobis2": None if math.isnan(self.mahalanobis2) else float(self.mahalanobis2),
+        }
+
+
+@dataclass
+class Tracker:
+    """Online constant-velocity Kalman filter over position fixes (see the module docstring)."""
+
+    config: TrackerConfig = field(default_factory=TrackerConfig)
+    x: np.ndarray | None = None  # (4,) state
+    P: np.ndarray | None = None  # (4, 4) covariance
+    t: float | None = None
+    z: float = float("nan")
+    floor: int = -1
+    rejections: int = 0
+    _other_floor: int = -1
+    _other_floor_count: int = 0
+
+    # -- public --------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the track."""
+        self.x = self.P = self.t = None
+        self.z, self.floor, self.rejections = float("nan"), -1, 0
+        self._other_floor, self._other_floor_count = -1, 0
+
+    def update(self, time: float, estimate: Estimate) -> TrackPoint:
+        """Feed one scan's estimate at ``time`` (UTC s, non-decreasing); returns the new state."""
+        time = float(time)
+        if not math.isfinite(time):
+            raise InputError("scan time must be a finite number of seconds", field="time")
+        if self.t is not None and time < self.t - 1e-6:
+            raise InputError(
+                f"scan time {time:.3f} is before the previous scan's {self.t:.3f}: post scans in time order",
+                field="time",
+            )
+        known = bool(estimate.known) and np.all(np.isfinite(estimate.position[:2]))
+        if self.x is None:
+            if not known:
+                return self._point(time, "predict")
+            return self._init(time, estimate, "init")
+        if time - self.t > self.config.max_gap_s:
+            if known:
+                return self._init(time, estimate, "reset")
+            self.reset()
+            return self._point(time, "predict")
+        self._predict(time)
+        if not known:
+            return self._point(time, "predict")
+        if estimate.floor != self.floor and estimate.floor >= 0 and self.floor >= 0:
+            if estimate.floor == self._other_floor:
+                self._other_floor_count += 1
+            else:
+                self._other_floor, self._other_floor_count = int(estimate.floor), 1
+            if self._other_floor_count >= self.config.floor_switch_after:
+                return self._init(time, estimate, "reset")
+            return self._point(time, "outlier")
+        self._other_floor_count = 0
+        z, R = self._measurement(estimate)
+        H = _H
+        innov = z - H @ self.x
+        S = H @ self.P @ H.T + R
+        d2 = float(innov @ np.linalg.solve(S, innov))
+        if d2 > self.config.gate_chi2:
+            self.rejections += 1
+            if self.rejections >= self.config.max_rejections:
+                return self._init(time, estimate, "reset", d2)
+            return self._point(time, "outlier", d2)
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.x = self.x + K @ innov
+        I_KH = np.eye(4) - K @ H
+        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
+        self._clamp_speed()
+        self.rejections = 0
+        if math.isfinite(float(estimate.position[2])):
+            self.z = float(estimate.position[2])
+        return self._point(time, "update", d2)
+
+    def run(self, times: np.ndarray, estimates: list[Estimate]) -> list[TrackPoint]:
+        """Feed a whole walk; returns one point per scan."""
+        return [self.update(t, e) for t, e in zip(times, estimates)]
+
+    # -- internals -----------------------------------------------------------------------------
+    def _measurement(self, estimate: Estimate) -> tuple[np.ndarray, np.ndarray]:
+        u = float(estimate.uncertainty_m)
+        if not math.isfinite(u) or u <= 0:
+            u = self.config.default_uncertainty_m
+        sigma = max(u, self.config.min_uncertainty_m) * self.config.sigma_per_radius
+        return np.asarray(estimate.position[:2], dtype=float), np.eye(2) * sigma**2
+
+    def _init(self, time: float, estimate: Estimate, status: str, d2: float = float("nan")) -> TrackPoint:
+        z, R = self._measurement(estimate)
+        v0 = self.config.walking_speed_mps**2
+        self.x = np.array([z[0], z[1], 0.0, 0.0])
+        self.P = np.diag([R[0, 0], R[1, 1], v0, v0])
+        self.t = time
+        self.z = float(estimate.position[2]) if math.isfinite(float(estimate.position[2])) else float("nan")
+        self.floor = int(estimate.floor)
+        self.rejections = 0
+        self._other_floor, self._other_floor_count = -1, 0
+        return self._point(time, status, d2)
+
+    def _predict(self, time: float) -> None:
+        dt = time - self.t
+        if dt > 0:
+            q = self.config.walking_speed_mps**2 / self.config.manoeuvre_s
+            F = np.eye(4)
+            F[0, 2] = F[1, 3] = dt
+            q11, q12, q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
+            Q = np.array(
+                [[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]], dtype=float
+            )
+            self.x = F @ self.x
+            self.P = F @ self.P @ F.T + Q
+            self._clamp_speed()
+        self.t = time
+
+    def _clamp_speed(self) -> None:
+        speed = float(np.hypot(self.x[2], self.x[3]))
+        if speed > self.config.max_speed_mps:
+            self.x[2:] *= self.config.max_speed_mps / speed
+
+    def _point(self, time: float, status: str, d2: float = float("nan")) -> TrackPoint:
+        if self.x is None:
+            return TrackPoint(time, np.full(3, np.nan), np.full(2, np.nan), float("nan"), -1, status, d2)
+        lam = float(np.linalg.eigvalsh(self.P[:2, :2]).max())
+        radius = math.sqrt(max(lam, 0.0)) / self.config.sigma_per_radius
+        pos = np.array([self.x[0], self.x[1], self.z])
+        return TrackPoint(time, pos, self.x[2:].copy(), radius, self.floor, status, d2)
+
+
+_H = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+
+
+def track(times: np.ndarray, estimates: list[Estimate], config: TrackerConfig | None = None) -> list[TrackPoint]:
+    """Smooth a whole walk with a fresh :class:`Tracker`."""
+    return Tracker(config or TrackerConfig()).run(np.asarray(times, dtype=float), estimates)
+
+
+def with_config(config: TrackerConfig, **changes: float) -> TrackerConfig:
+    """A copy of ``config`` with some fields changed (validated)."""
+    return replace(config, **changes)

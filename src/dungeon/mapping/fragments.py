@@ -1,0 +1,266 @@
+"""Depth frames -> TSDF fragments over overlapping sliding windows, kept on disk.
+
+Stage 1 (:func:`cache_frames`) streams the depth file once, keeps a time-subsampled,
+confidence-filtered frame every ``frame_dt_s`` and writes them to one ``.npy`` memory map, so
+memory stays bounded however long the survey. Stage 2 (:func:`build_fragment`, one call per
+window, run in parallel) integrates a window's frames into a VoxelBlockGrid TSDF in the
+fragment's own frame: the ARKit world axes (gravity y up) translated to the window's middle
+camera position. Each fragment is saved as a point cloud with normals plus its camera track.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from dungeon.errors import InputError
+from dungeon.mapping.camera import arkit_to_open3d, invert
+
+
+@dataclass(frozen=True)
+class FragmentConfig:
+    """Settings of frame selection and TSDF integration."""
+
+    window_s: float = 20.0
+    step_s: float = 10.0
+    frame_dt_s: float = 0.2
+    min_confidence: int = 2
+    voxel_m: float = 0.05
+    trunc_voxels: float = 4.0
+    max_depth_m: float = 4.0
+    min_valid_fraction: float = 0.1
+    cloud_voxel_m: float = 0.05
+    min_frames: int = 5
+
+
+@dataclass(frozen=True)
+class FrameCache:
+    """The selected frames on disk: ``depth.npy`` (M, H, W) float16 plus poses and times."""
+
+    folder: Path
+    indices: np.ndarray  # (M,) frame index in the recording
+    times_ns: np.ndarray  # (M,)
+    poses: np.ndarray  # (M, 4, 4) ARKit camera-to-world as reported
+    intrinsics: np.ndarray  # (M, 3, 3)
+
+    @property
+    def depth_path(self) -> Path:
+        """The memory-mapped depth frames."""
+        return self.folder / "depth.npy"
+
+    def save(self) -> None:
+        """Write the index arrays beside the depth frames."""
+        np.savez(self.folder / "frames.npz", indices=self.indices, times_ns=self.times_ns,
+                 poses=self.poses, intrinsics=self.intrinsics)
+
+    @classmethod
+    def load(cls, folder: Path) -> "FrameCache":
+        """Re-open a cache written by :func:`cache_frames`."""
+        z = np.load(Path(folder) / "frames.npz")
+        return cls(Path(folder), z["indices"], z["times_ns"], z["poses"], z["intrinsics"])
+
+
+@dataclass(frozen=True)
+class Window:
+    """One sliding window: rows [lo, hi) of the frame cache."""
+
+    id: int
+    lo: int
+    hi: int
+    t0_ns: int
+    t1_ns: int
+
+
+@dataclass(frozen=True)
+class Fragment:
+    """A built fragment: its files, reference pose (fragment -> ARKit world) and track."""
+
+    id: int
+    window: Window
+    cloud_path: str
+    reference: list  # 4x4 fragment-to-world (drifted, as reported)
+    n_frames: int
+    n_points: int
+
+    @property
+    def reference_matrix(self) -> np.ndarray:
+        """The reference pose as an array."""
+        return np.asarray(self.reference, dtype=float)
+
+
+def select_frames(times_ns: np.ndarray, frame_dt_s: float) -> np.ndarray:
+    """Indices of frames at least ``frame_dt_s`` apart in time (timestamps, not frame counts)."""
+    keep = []
+    last = None
+    step = int(frame_dt_s * 1e9)
+    for i, t in enumerate(np.asarray(times_ns, dtype=np.int64)):
+        if last is None or t - last >= step:
+            keep.append(i)
+            last = t
+    return np.asarray(keep, dtype=np.int64)
+
+
+def _intrinsics(source: Any, n: int) -> np.ndarray:
+    per = getattr(source, "intrinsics_depth_per_frame", None)
+    if per is not None and len(per) == n:
+        return np.asarray(per, dtype=float)
+    return np.broadcast_to(np.asarray(source.depth_intrinsics, dtype=float), (n, 3, 3))
+
+
+def filter_depth(depth: np.ndarray, confidence: np.ndarray | None, cfg: FragmentConfig) -> np.ndarray:
+    """Depth with low-confidence, non-finite and out-of-range pixels set to 0."""
+    d = np.array(depth, dtype=np.float32)
+    bad = ~np.isfinite(d) | (d <= 0) | (d > cfg.max_depth_m)
+    if confidence is not None:
+        bad |= np.asarray(confidence) < cfg.min_confidence
+    d[bad] = 0.0
+    return d
+
+
+def cache_frames(source: Any, folder: Path, cfg: FragmentConfig,
+                 progress: Callable[[int, int], None] | None = None) -> FrameCache:
+    """Stream ``source``'s depth once and write the selected, filtered frames to ``folder``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    times = np.asarray(source.times_ns, dtype=np.int64)
+    poses_all = np.asarray(source.camera_to_world, dtype=float)
+    if len(times) == 0:
+        raise InputError("recording has no camera frames", field="frames")
+    if len(poses_all) != len(times):
+        raise InputError(f"{len(poses_all)} poses for {len(times)} frame times", field="transform")
+    sel = select_frames(times, cfg.frame_dt_s)
+    dt = np.median(np.diff(times)) / 1e9 if len(times) > 1 else cfg.frame_dt_s
+    stride = max(1, int(cfg.frame_dt_s / max(dt, 1e-6) * 0.999)) if dt > 0 else 1
+    # frames at the stride lattice only (the decoder can then skip conversion of the others)
+    lattice = set(range(0, len(times), stride))
+    sel = np.asarray([i for i in sel if i in lattice] or [0], dtype=np.int64)
+    h, w = source.depth_shape
+    mm = np.lib.format.open_memmap(folder / "depth.npy", mode="w+", dtype=np.float16, shape=(len(sel), h, w))
+    want = {int(i): r for r, i in enumerate(sel)}
+    got = np.zeros(len(sel), bool)
+    valid = np.zeros(len(sel))
+    for idx, depth, conf in source.iter_frames(stride=stride):
+        r = want.get(int(idx))
+        if r is None:
+            continue
+        d = filter_depth(depth, conf, cfg)
+        mm[r] = d.astype(np.float16)
+        got[r] = True
+        valid[r] = float((d > 0).mean())
+        if progress is not None:
+            progress(r + 1, len(sel))
+    mm.flush()
+    del mm
+    keep = got & (valid >= cfg.min_valid_fraction)
+    rows = np.flatnonzero(keep)
+    if len(rows) < len(sel):
+        # compact: rewrite only the usable rows (rare; frames missing or nearly empty)
+        src = np.load(folder / "depth.npy", mmap_mode="r")
+        tmp = np.lib.format.open_memmap(folder / "depth.tmp.npy", mode="w+", dtype=np.float16,
+                                        shape=(len(rows), h, w))
+        for k, r in enumerate(rows):
+            tmp[k] = src[r]
+        tmp.flush()
+        del tmp, src
+        (folder / "depth.tmp.npy").replace(folder / "depth.npy")
+    sel = sel[rows]
+    if len(sel) == 0:
+        raise InputError("no depth frame has enough valid pixels", field="depth")
+    cache = FrameCache(folder, sel, times[sel], poses_all[sel], np.array(_intrinsics(source, len(times))[sel]))
+    cache.save()
+    return cache
+
+
+def plan_windows(times_ns: np.ndarray, window_s: float, step_s: float, min_frames: int = 5) -> list[Window]:
+    """Overlapping windows [t0 + k*step, t0 + k*step + window) covering the whole walk."""
+    if window_s <= 0 or step_s <= 0 or step_s > window_s:
+        raise ValueError("need 0 < step_s <= window_s")
+    t = np.asarray(times_ns, dtype=np.int64)
+    t0, t1 = int(t[0]), int(t[-1])
+    out: list[Window] = []
+    k = 0
+    while True:
+        a = t0 + int(k * step_s * 1e9)
+        b = a + int(window_s * 1e9)
+        lo, hi = int(np.searchsorted(t, a)), int(np.searchsorted(t, b))
+        last = b >= t1
+        if hi - lo >= min_frames or not out:
+            out.append(Window(len(out), lo, hi, a, min(b, t1 + 1)))
+        elif last and out:
+            pass
+        if last:
+            break
+        k += 1
+    return out
+
+
+def reference_pose(poses: np.ndarray) -> np.ndarray:
+    """Fragment frame: world axes translated to the middle camera position (gravity stays y up)."""
+    ref = np.eye(4)
+    ref[:3, 3] = poses[len(poses) // 2][:3, 3]
+    return ref
+
+
+def build_fragment(cache_folder: str, window: Window, out_folder: str, cfg: FragmentConfig) -> Fragment:
+    """Integrate one window into a TSDF and save its point cloud with normals (run in a worker)."""
+    import open3d as o3d
+    import open3d.core as o3c
+
+    cache = FrameCache.load(Path(cache_folder))
+    depth = np.load(cache.depth_path, mmap_mode="r")
+    poses = cache.poses[window.lo:window.hi]
+    ref = reference_pose(poses)
+    ref_inv = invert(ref)
+    dev = o3c.Device("CPU:0")
+    vbg = o3d.t.geometry.VoxelBlockGrid(
+        attr_names=("tsdf", "weight"), attr_dtypes=(o3c.float32, o3c.float32),
+        attr_channels=((1), (1)), voxel_size=cfg.voxel_m, block_resolution=8,
+        block_count=20000, device=dev)
+    for r in range(window.lo, window.hi):
+        d = np.ascontiguousarray(depth[r], dtype=np.float32)
+        img = o3d.t.geometry.Image(o3c.Tensor(d))
+        k = o3c.Tensor(cache.intrinsics[r], o3c.float64)
+        ext = o3c.Tensor(invert(ref_inv @ arkit_to_open3d(cache.poses[r])), o3c.float64)
+        blocks = vbg.compute_unique_block_coordinates(img, k, ext, 1.0, cfg.max_depth_m, cfg.trunc_voxels)
+        vbg.integrate(blocks, img, k, ext, 1.0, cfg.max_depth_m, cfg.trunc_voxels)
+    pcd = vbg.extract_point_cloud(weight_threshold=2.0).to_legacy()
+    pcd = pcd.voxel_down_sample(cfg.cloud_voxel_m)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4 * cfg.cloud_voxel_m, max_nn=30))
+    out = Path(out_folder)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"fragment_{window.id:04d}.ply"
+    tmp = out / f".fragment_{window.id:04d}.tmp.ply"
+    o3d.io.write_point_cloud(str(tmp), pcd)
+    tmp.replace(path)
+    frag = Fragment(window.id, window, str(path), ref.tolist(), window.hi - window.lo, len(pcd.points))
+    (out / f"fragment_{window.id:04d}.json").write_text(json.dumps(_frag_json(frag)))
+    return frag
+
+
+def _frag_json(f: Fragment) -> dict:
+    d = asdict(f)
+    return d
+
+
+def load_cloud(fragment: Fragment):
+    """The fragment's Open3D point cloud (fragment frame)."""
+    import open3d as o3d
+
+    return o3d.io.read_point_cloud(fragment.cloud_path)
+
+
+def track(cache: FrameCache, window: Window) -> np.ndarray:
+    """The reported camera positions (K, 3) of one window, ARKit world frame."""
+    return cache.poses[window.lo:window.hi, :3, 3]
+
+
+def build_all(cache: FrameCache, windows: Iterable[Window], out: Path, cfg: FragmentConfig,
+              runner: Any) -> list[Fragment]:
+    """Build every window's fragment with ``runner.map`` (a process pool or Dask)."""
+    ws = list(windows)
+    args = [(str(cache.folder), w, str(out), cfg) for w in ws]
+    return list(runner.map(build_fragment, args))

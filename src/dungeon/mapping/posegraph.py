@@ -1,0 +1,295 @@
+"""Fragment registration and pose-graph optimization.
+
+* Odometry edges join consecutive fragments with their reported relative pose, weighted by a
+  drift model (ICP between windows built from the same drifting poses would be tautological and
+  would drown the loop edges).
+* Loop candidates are fragment pairs whose reported camera tracks pass within ``loop_radius_m``.
+  Each is verified by registration: a coarse 2-D correlative search (gravity is known, so x, z
+  and yaw only) against wall points, then point-to-plane ICP. Its information matrix is built
+  from the point-to-plane residuals, with the weak directions (a corridor's free axis) zeroed.
+* Open3D's Levenberg-Marquardt global optimization solves the graph.
+Fragment frames are the ARKit world axes (y up) translated, so "yaw" is a rotation about y.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dungeon.mapping.camera import invert
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    """Settings of loop detection, registration and optimization."""
+
+    loop_radius_m: float = 3.0
+    min_loop_gap_s: float = 30.0
+    max_loops_per_fragment: int = 4
+    min_track_points: int = 5
+    search_m: float = 3.0
+    search_yaw_deg: float = 12.0
+    search_yaw_step_deg: float = 1.0
+    search_cell_m: float = 0.15
+    reg_voxel_m: float = 0.1
+    icp_distances_m: tuple[float, ...] = (0.4, 0.15)
+    min_fitness: float = 0.25
+    max_rmse_m: float = 0.08
+    point_sigma_m: float = 0.05
+    effective_points: int = 300
+    weak_ratio: float = 0.02
+    drift_fraction: float = 0.02
+    drift_yaw_deg_per_min: float = 1.5
+    drift_tilt_deg: float = 0.2
+    drift_floor_m: float = 0.02
+    preference_loop_closure: float = 2.0
+    edge_prune_threshold: float = 0.25
+
+
+@dataclass
+class PairResult:
+    """The outcome of registering fragment ``source`` onto fragment ``target``."""
+
+    source: int
+    target: int
+    accepted: bool
+    transformation: list = field(default_factory=lambda: np.eye(4).tolist())  # source -> target frame
+    information: list = field(default_factory=lambda: np.zeros((6, 6)).tolist())
+    fitness: float = 0.0
+    rmse: float = 0.0
+    search_shift_m: float = 0.0
+    search_yaw_deg: float = 0.0
+    weak_axes: int = 0
+    icp_move_m: float = 0.0
+    reason: str = ""
+
+
+def loop_candidates(tracks: list[np.ndarray], spans_s: list[tuple[float, float]],
+                    cfg: GraphConfig) -> list[tuple[int, int, int]]:
+    """(i, j, score) for fragments apart in time whose reported tracks pass within the radius.
+
+    ``spans_s`` are the windows' (start, end) times; pairs closer than ``min_loop_gap_s`` in time
+    are the odometry chain, not loops. The score is the number of track points of ``j`` near
+    ``i``'s track; each fragment keeps its best ``max_loops_per_fragment`` candidates.
+    """
+    from scipy.spatial import cKDTree
+
+    trees = [cKDTree(t) if len(t) else None for t in tracks]
+    cands = []
+    for i in range(len(tracks)):
+        if trees[i] is None:
+            continue
+        for j in range(i + 1, len(tracks)):
+            if spans_s[j][0] - spans_s[i][1] < cfg.min_loop_gap_s or not len(tracks[j]):
+                continue
+            d, _ = trees[i].query(tracks[j], distance_upper_bound=cfg.loop_radius_m)
+            score = int(np.isfinite(d).sum())
+            if score >= cfg.min_track_points:
+                cands.append((i, j, score))
+    cands.sort(key=lambda c: -c[2])
+    used: dict[int, int] = {}
+    out = []
+    for i, j, s in cands:
+        if used.get(i, 0) >= cfg.max_loops_per_fragment or used.get(j, 0) >= cfg.max_loops_per_fragment:
+            continue
+        used[i] = used.get(i, 0) + 1
+        used[j] = used.get(j, 0) + 1
+        out.append((i, j, s))
+    return sorted(out)
+
+
+def _yaw(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    t = np.eye(4)
+    t[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    return t
+
+
+def _wall_xz(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Horizontal (x, z) positions of wall-like points (normal nearly horizontal)."""
+    keep = np.abs(normals[:, 1]) < 0.5
+    return points[keep][:, [0, 2]]
+
+
+def correlative_search(src_pts: np.ndarray, src_nrm: np.ndarray, tgt_pts: np.ndarray,
+                       tgt_nrm: np.ndarray, pivot: np.ndarray, cfg: GraphConfig) -> tuple[np.ndarray, float, float, float]:
+    """Best (yaw about ``pivot``, x, z shift) of source wall points over the target's.
+
+    Inputs are in the target frame (source already moved by the prior). Returns the 4x4 correction
+    (applied on the left), the shift length, the yaw in degrees, and the peak's score ratio to a
+    zero-shift score (diagnostic).
+    """
+    from scipy import ndimage, signal
+
+    s2 = _wall_xz(src_pts, src_nrm)
+    t2 = _wall_xz(tgt_pts, tgt_nrm)
+    if len(s2) < 20 or len(t2) < 20:
+        return np.eye(4), 0.0, 0.0, 0.0
+    cell = cfg.search_cell_m
+    pad = cfg.search_m + 1.0
+    lo = t2.min(0) - pad
+    hi = t2.max(0) + pad
+    shape = np.ceil((hi - lo) / cell).astype(int) + 1
+    occ = np.zeros(shape, bool)
+    ij = np.floor((t2 - lo) / cell).astype(int)
+    occ[ij[:, 0], ij[:, 1]] = True
+    dist = ndimage.distance_transform_edt(~occ) * cell
+    like = np.exp(-0.5 * (dist / max(cell, 0.1)) ** 2)
+    p = int(round(cfg.search_m / cell))
+    n_yaw = int(round(cfg.search_yaw_deg / cfg.search_yaw_step_deg))
+    piv = np.asarray(pivot)[[0, 2]]
+    best = (-1.0, 0.0, 0, 0)
+    zero_score = None
+    yy, xx = np.mgrid[-p:p + 1, -p:p + 1]
+    prior = 1.0 - 0.05 * (xx ** 2 + yy ** 2) / max(p * p, 1)
+    for k in range(-n_yaw, n_yaw + 1):
+        a = np.radians(k * cfg.search_yaw_step_deg)
+        c, s = np.cos(a), np.sin(a)
+        # rotation about y maps (x, z) -> (c x + s z, -s x + c z)
+        rel = s2 - piv
+        rot = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], 1) + piv
+        ij = np.floor((rot - lo) / cell).astype(int)
+        ok = (ij >= 0).all(1) & (ij < shape).all(1)
+        img = np.zeros(shape, np.float32)
+        np.add.at(img, (ij[ok, 0], ij[ok, 1]), 1.0)
+        corr = signal.correlate(like, img, mode="full", method="fft")
+        c0 = np.array(img.shape) - 1
+        win = corr[c0[0] - p:c0[0] + p + 1, c0[1] - p:c0[1] + p + 1]
+        if k == 0:
+            zero_score = float(win[p, p])
+        win = win * prior
+        m = np.unravel_index(np.argmax(win), win.shape)
+        if win[m] > best[0]:
+            best = (float(win[m]), a, m[0] - p, m[1] - p)
+    score, a, di, dj = best
+    shift = np.array([di * cell, dj * cell])
+    t = np.eye(4)
+    t[:3, 3] = [piv[0], 0.0, piv[1]]
+    corr_t = t @ _yaw(a) @ invert(t)
+    corr_t[0, 3] += shift[0]
+    corr_t[2, 3] += shift[1]
+    ratio = score / zero_score if zero_score else float("inf")
+    return corr_t, float(np.linalg.norm(shift)), float(np.degrees(a)), ratio
+
+
+def plane_information(src_pts: np.ndarray, tgt_nrm: np.ndarray, cfg: GraphConfig) -> tuple[np.ndarray, int]:
+    """Point-to-plane information (6x6, Open3D order rx ry rz tx ty tz) with weak axes zeroed."""
+    if len(src_pts) == 0:
+        return np.zeros((6, 6)), 6
+    # n . (w x p + t) = w . (p x n) + n . t  (perturbation on the left, in the target frame)
+    j = np.concatenate([np.cross(src_pts, tgt_nrm), tgt_nrm], axis=1)
+    h = j.T @ j / len(j)
+    w, v = np.linalg.eigh(_scaled(h))
+    weak = w < cfg.weak_ratio * w.max()
+    w = np.where(weak, 0.0, w)
+    h = _unscaled(v @ np.diag(w) @ v.T)
+    info = h * cfg.effective_points / cfg.point_sigma_m ** 2
+    return info, int(weak.sum())
+
+
+_LEN = 2.0  # metres: rotation information scaled by this length before comparing with translation
+
+
+def _scaled(h: np.ndarray) -> np.ndarray:
+    s = np.diag([1 / _LEN] * 3 + [1.0] * 3)
+    return s @ h @ s
+
+
+def _unscaled(h: np.ndarray) -> np.ndarray:
+    s = np.diag([_LEN] * 3 + [1.0] * 3)
+    return s @ h @ s
+
+
+def register_pair(src_path: str, tgt_path: str, src_id: int, tgt_id: int, init: np.ndarray,
+                  pivot: np.ndarray, cfg: GraphConfig) -> PairResult:
+    """Verify one loop candidate: correlative search, multi-scale point-to-plane ICP, checks."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    src = o3d.io.read_point_cloud(src_path).voxel_down_sample(cfg.reg_voxel_m)
+    tgt = o3d.io.read_point_cloud(tgt_path).voxel_down_sample(cfg.reg_voxel_m)
+    for pc in (src, tgt):
+        if not pc.has_normals():
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * cfg.reg_voxel_m, max_nn=30))
+    res = PairResult(src_id, tgt_id, False)
+    if len(src.points) < 100 or len(tgt.points) < 100:
+        res.reason = "too few points"
+        return res
+    init = np.asarray(init, float)
+    sp = np.asarray(src.points) @ init[:3, :3].T + init[:3, 3]
+    sn = np.asarray(src.normals) @ init[:3, :3].T
+    corr, shift, yaw, _ = correlative_search(sp, sn, np.asarray(tgt.points), np.asarray(tgt.normals),
+                                             init[:3, 3] if pivot is None else pivot, cfg)
+    t = corr @ init
+    start = t.copy()
+    res.search_shift_m, res.search_yaw_deg = shift, yaw
+    result = None
+    for d in cfg.icp_distances_m:
+        est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=d))
+        result = reg.registration_icp(src, tgt, d, t, est, reg.ICPConvergenceCriteria(max_iteration=30))
+        t = result.transformation
+    res.transformation = np.asarray(t).tolist()
+    res.fitness, res.rmse = float(result.fitness), float(result.inlier_rmse)
+    move = invert(start) @ np.asarray(t)
+    res.icp_move_m = float(np.linalg.norm(move[:3, 3]))
+    # overlap-aware fitness: share of source points near the target, counted both ways
+    cs = np.asarray(result.correspondence_set)
+    if len(cs) < 50:
+        res.reason = "no overlap"
+        return res
+    if res.fitness < cfg.min_fitness:
+        res.reason = f"fitness {res.fitness:.2f} < {cfg.min_fitness}"
+        return res
+    if res.rmse > cfg.max_rmse_m:
+        res.reason = f"rmse {res.rmse:.3f} > {cfg.max_rmse_m}"
+        return res
+    p = np.asarray(src.points)[cs[:, 0]] @ np.asarray(t)[:3, :3].T + np.asarray(t)[:3, 3]
+    n = np.asarray(tgt.normals)[cs[:, 1]]
+    # information in the source frame convention of Open3D edges (linearised at the target)
+    info, weak = plane_information(p, n, cfg)
+    res.information = info.tolist()
+    res.weak_axes = weak
+    res.accepted = True
+    return res
+
+
+def odometry_information(distance_m: float, dt_s: float, cfg: GraphConfig) -> np.ndarray:
+    """Information of a reported relative pose from the drift model (Open3D order rx ry rz tx ty tz)."""
+    yaw = np.radians(cfg.drift_yaw_deg_per_min * dt_s / 60.0) + np.radians(0.05)
+    tilt = np.radians(cfg.drift_tilt_deg)
+    horiz = cfg.drift_fraction * distance_m + cfg.drift_floor_m + yaw * distance_m * 0.5
+    vert = 0.25 * cfg.drift_fraction * distance_m + cfg.drift_floor_m
+    sig = np.array([tilt, yaw, tilt, horiz, vert, horiz])
+    return np.diag(1.0 / sig ** 2)
+
+
+def optimize(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
+             loops: list[PairResult], cfg: GraphConfig) -> tuple[list[np.ndarray], dict]:
+    """Open3D LM pose-graph optimization; returns optimized fragment-to-world poses and stats."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    g = reg.PoseGraph()
+    for r in references:
+        g.nodes.append(reg.PoseGraphNode(np.asarray(r, float)))
+    for i, j, info in odometry:
+        meas = invert(references[j]) @ references[i]
+        g.edges.append(reg.PoseGraphEdge(i, j, meas, info, uncertain=False))
+    for lp in loops:
+        if lp.accepted:
+            g.edges.append(reg.PoseGraphEdge(lp.source, lp.target, np.asarray(lp.transformation),
+                                             np.asarray(lp.information), uncertain=True))
+    n_loops = sum(1 for lp in loops if lp.accepted)
+    if n_loops:
+        opt = reg.GlobalOptimizationOption(
+            max_correspondence_distance=cfg.icp_distances_m[-1],
+            edge_prune_threshold=cfg.edge_prune_threshold,
+            preference_loop_closure=cfg.preference_loop_closure, reference_node=0)
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            reg.global_optimization(g, reg.GlobalOptimizationLevenbergMarquardt(),
+                                    reg.GlobalOptimizationConvergenceCriteria(), opt)
+    kept = sum(1 for e in g.edges if e.uncertain)
+    poses = [np.asarray(n.pose) for n in g.nodes]
+    return poses, {"nodes": len(poses), "odometry_edges": len(odometry), "loop_edges": n_loops,
+                   "loop_edges_kept": kept}

@@ -1,0 +1,160 @@
+"""One fitted localizer per (site, database version), refitted when the served version changes."""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from dungeon.errors import EmptyDatabaseError, NotFoundError
+from dungeon.fingerprints.store import SiteStore, site_path
+from dungeon.localize.base import Estimate
+from dungeon.service import floorplan as fp
+from dungeon.types import FingerprintTable
+
+REQUIRE_TOKEN_KEY = "service.require_token"
+
+
+def make_localizer() -> Any:
+    """The recommended localizer (`dungeon.localize.knn.best_localizer`), unfitted."""
+    from dungeon.localize.knn import best_localizer
+
+    return best_localizer()
+
+
+@dataclass
+class SiteEngine:
+    """A site's fitted localizer at one version, with its floor plans and summary."""
+
+    site: str
+    version: int
+    data_dir: Path
+    localizer: Any
+    table: FingerprintTable
+    row_of: dict[int, int]
+    floors: list[int]
+    extent: dict
+    plans: dict[int, fp.FloorPlan] = field(default_factory=dict)
+    require_token: bool | None = None
+    checked_at: float = 0.0
+
+    def locate(self, scan: Mapping[str, float]) -> Estimate:
+        """The localizer's answer for one scan."""
+        return self.localizer.predict_one(scan)
+
+    def locate_many(self, scans: Sequence[Mapping[str, float]]) -> list[Estimate]:
+        """Answers for many scans (the localizer's batch path)."""
+        return list(self.localizer.predict(list(scans)))
+
+    def plan(self, floor: int) -> fp.FloorPlan:
+        """The floor plan for ``floor`` (the site's own, else rendered from the fingerprints)."""
+        key = floor if floor in self.floors else (self.floors[0] if self.floors else -1)
+        if key not in self.plans:
+            self.plans[key] = self._load_plan(key)
+        return self.plans[key]
+
+    def _load_plan(self, floor: int) -> fp.FloorPlan:
+        with SiteStore(site_path(self.data_dir, self.site), readonly=True) as st:
+            for name in (f"floorplan-{floor}.png", "floorplan.png"):
+                try:
+                    png, _, meta = st.get_asset(name)
+                except NotFoundError:
+                    continue
+                return fp.from_asset(png, meta)
+        pos = self.table.positions
+        mask = self.table.floors == floor
+        return fp.render_positions(pos, pos[mask] if mask.any() else pos)
+
+    def neighbour_position(self, fingerprint_id: int) -> np.ndarray | None:
+        """Site-frame position of a database fingerprint."""
+        r = self.row_of.get(int(fingerprint_id))
+        return None if r is None else self.table.positions[r]
+
+
+class EngineCache:
+    """Fitted engines by site; a site is refitted when its current version changes."""
+
+    def __init__(self, data_dir: Path, version_check_s: float = 1.0) -> None:
+        self.data_dir = Path(data_dir)
+        self.version_check_s = version_check_s
+        self._engines: dict[str, SiteEngine] = {}
+        self._lock = threading.Lock()
+        self.fits = 0  # how many times a localizer was fitted (for tests and logs)
+
+    def current_version(self, site: str) -> tuple[int | None, bool | None]:
+        """(current version, per-site require_token setting) read straight from the site file."""
+        path = site_path(self.data_dir, site)
+        if not path.exists():
+            raise NotFoundError(f"unknown site {site!r}", field="site")
+        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            rows = dict(conn.execute(
+                "SELECT key, value FROM meta WHERE key IN ('current_version', ?)", (REQUIRE_TOKEN_KEY,)
+            ).fetchall())
+        except sqlite3.DatabaseError:
+            raise NotFoundError(f"site {site!r} is not a fingerprint database", field="site") from None
+        finally:
+            conn.close()
+        v = rows.get("current_version")
+        rt = rows.get(REQUIRE_TOKEN_KEY)
+        return (None if v is None else json.loads(v)), (None if rt is None else bool(json.loads(rt)))
+
+    def peek(self, site: str) -> SiteEngine | None:
+        """The cached engine if it was checked recently enough, else None."""
+        e = self._engines.get(site)
+        if e is not None and time.monotonic() - e.checked_at < self.version_check_s:
+            return e
+        return None
+
+    def get(self, site: str) -> SiteEngine:
+        """The engine serving ``site``'s current version (fitting it if needed)."""
+        e = self.peek(site)
+        if e is not None:
+            return e
+        with self._lock:
+            version, require = self.current_version(site)
+            e = self._engines.get(site)
+            if e is not None and e.version == version:
+                e.checked_at, e.require_token = time.monotonic(), require
+                return e
+            if version is None:
+                raise EmptyDatabaseError(f"site {site!r} has no published database version yet", field="site")
+            e = self._fit(site, int(version))
+            e.require_token = require
+            e.checked_at = time.monotonic()
+            self._engines[site] = e
+            return e
+
+    def invalidate(self, site: str) -> None:
+        """Forget a site's engine (next request re-reads it)."""
+        with self._lock:
+            self._engines.pop(site, None)
+
+    def _fit(self, site: str, version: int) -> SiteEngine:
+        with SiteStore(site_path(self.data_dir, site), readonly=True) as st:
+            table = st.load_table(version)
+        if len(table) == 0:
+            raise EmptyDatabaseError(f"site {site!r} version {version} has no fingerprints", field="site")
+        loc = make_localizer().fit(table)
+        self.fits += 1
+        floors = sorted({int(f) for f in table.floors})
+        pos = table.positions
+        extent = {
+            "min": [float(v) for v in np.nanmin(pos, axis=0)],
+            "max": [float(v) for v in np.nanmax(pos, axis=0)],
+        }
+        return SiteEngine(
+            site, version, self.data_dir, loc, table, {int(i): k for k, i in enumerate(table.ids)}, floors, extent
+        )
+
+
+def finite_or_none(v: float) -> float | None:
+    """None for NaN/inf (JSON has no NaN)."""
+    return float(v) if v is not None and math.isfinite(float(v)) else None

@@ -1,0 +1,180 @@
+"""The wire format of /api/v1 (Pydantic models)."""
+
+from __future__ import annotations
+
+import re
+from typing import Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+BSSID_RE = re.compile(r"^[0-9a-f]{2}(:[0-9a-f]{2}){5}$")
+
+
+class ReadingIn(BaseModel):
+    """One access point heard: BSSID ``aa:bb:cc:dd:ee:ff`` and RSSI in dBm, [-120, 0]."""
+
+    model_config = ConfigDict(extra="ignore")
+
+    bssid: str = Field(..., max_length=17, examples=["04:bd:88:1c:33:60"])
+    rssi: float = Field(..., ge=-120, le=0, allow_inf_nan=False, examples=[-61])
+
+    @field_validator("bssid")
+    @classmethod
+    def _bssid(cls, v: str) -> str:
+        v = v.strip().lower().replace("-", ":")
+        if not BSSID_RE.match(v):
+            raise ValueError("expected a BSSID like 'aa:bb:cc:dd:ee:ff'")
+        return v
+
+
+class ScanIn(BaseModel):
+    """One WiFi scan."""
+
+    model_config = ConfigDict(extra="ignore")
+
+    readings: list[ReadingIn] = Field(..., max_length=2000)
+    device: Optional[str] = Field(None, max_length=200)
+    time: Optional[float] = Field(None, ge=0, le=1e11, allow_inf_nan=False, description="UTC epoch seconds")
+
+    @model_validator(mode="after")
+    def _no_duplicates(self) -> "ScanIn":
+        seen: set[str] = set()
+        for i, r in enumerate(self.readings):
+            if r.bssid in seen:
+                raise ValueError(f"readings[{i}]: BSSID {r.bssid} appears twice in one scan")
+            seen.add(r.bssid)
+        return self
+
+    def as_dict(self) -> dict[str, float]:
+        """BSSID -> dBm."""
+        return {r.bssid: r.rssi for r in self.readings}
+
+
+class BatchIn(BaseModel):
+    """Several independent scans."""
+
+    scans: list[ScanIn] = Field(..., min_length=1, max_length=1000)
+
+
+class Point(BaseModel):
+    """A position in the site frame (metres, z up)."""
+
+    x: float
+    y: float
+    z: float
+
+
+class Pixel(BaseModel):
+    """A position on the floor-plan image (column u, row v; origin top left)."""
+
+    u: float
+    v: float
+
+
+class NeighbourOut(BaseModel):
+    """A database fingerprint used for the estimate."""
+
+    fingerprint_id: int
+    signal_distance: float
+    weight: float
+    position: Optional[Point] = None
+
+
+class LocateOut(BaseModel):
+    """Where a scan was taken, or an explicit "unknown"."""
+
+    site: str
+    version: int
+    status: Literal["ok", "unknown"]
+    known: bool
+    position: Optional[Point] = None
+    pixel: Optional[Pixel] = None
+    floor: Optional[int] = None
+    building: Optional[int] = None
+    uncertainty_m: Optional[float] = Field(None, description="calibrated radius; null when unknown")
+    reason: str = ""
+    aps_heard: int = 0
+    aps_used: int = 0
+    neighbours: list[NeighbourOut] = []
+
+
+class BatchOut(BaseModel):
+    """One answer per scan, in order."""
+
+    site: str
+    version: int
+    results: list[LocateOut]
+
+
+class SessionIn(BaseModel):
+    """Start a tracking session (optional tracker overrides)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    device: Optional[str] = Field(None, max_length=200)
+    walking_speed_mps: Optional[float] = Field(None, gt=0, le=10, allow_inf_nan=False)
+    max_gap_s: Optional[float] = Field(None, gt=0, le=3600, allow_inf_nan=False)
+
+
+class SessionOut(BaseModel):
+    """A tracking session."""
+
+    session_id: str
+    site: str
+    ttl_s: float
+    scans: int = 0
+
+
+class TrackPointOut(BaseModel):
+    """The smoothed position after a scan."""
+
+    time: float
+    status: str
+    position: Optional[Point] = None
+    pixel: Optional[Pixel] = None
+    floor: Optional[int] = None
+    uncertainty_m: Optional[float] = None
+    velocity: Optional[list[float]] = None
+
+
+class TrackStepOut(BaseModel):
+    """Answer to one scan posted to a session: the raw estimate and the smoothed one."""
+
+    session_id: str
+    index: int
+    raw: LocateOut
+    smoothed: TrackPointOut
+
+
+class TrackOut(BaseModel):
+    """A session's track so far."""
+
+    session_id: str
+    site: str
+    scans: int
+    track: list[TrackPointOut]
+
+
+class PublishIn(BaseModel):
+    """Rebuild and publish a new database version."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    surveys: Optional[list[int]] = Field(None, description="surveys to include (default: every survey in the site frame)")
+    note: str = Field("", max_length=500)
+
+
+class RollbackIn(BaseModel):
+    """Serve an earlier version again."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    version: int = Field(..., ge=1)
+
+
+class SiteSettingsIn(BaseModel):
+    """Per-site service settings."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    require_token: bool

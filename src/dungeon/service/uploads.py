@@ -1,0 +1,181 @@
+"""Maintainer uploads: a survey's recordings or a fingerprint table into a site, atomically.
+
+Every import runs in one store transaction: if reading, pairing or storing fails, the site file is
+exactly as before (a new site file is removed again).
+"""
+
+from __future__ import annotations
+
+import shutil
+import stat
+import zipfile
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import numpy as np
+
+from dungeon.errors import ConflictError, DungeonError, InputError, NotFoundError
+from dungeon.fingerprints.store import SiteStore, open_site_for_write
+from dungeon.recordings.base import get_reader
+
+TABLE_FORMATS = ("dungeon-csv", "uji", "ms-trace")
+MAX_ZIP_MEMBERS = 10_000
+
+
+def safe_extract(zip_path: Path, dest: Path, max_bytes: int) -> Path:
+    """Extract a zip into ``dest`` refusing absolute paths, '..', links and zip bombs."""
+    try:
+        zf = zipfile.ZipFile(zip_path)
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise InputError(f"not a zip file: {exc}", field="multiscan") from None
+    with zf:
+        infos = zf.infolist()
+        if len(infos) > MAX_ZIP_MEMBERS:
+            raise InputError(f"zip has {len(infos)} members: at most {MAX_ZIP_MEMBERS}", field="multiscan")
+        total = 0
+        for info in infos:
+            name = PurePosixPath(info.filename.replace("\\", "/"))
+            if name.is_absolute() or ".." in name.parts or (info.external_attr >> 16) & 0o170000 == stat.S_IFLNK:
+                raise InputError(f"zip member {info.filename!r} is unsafe (absolute, '..' or a link)", field="multiscan")
+            total += info.file_size
+            if total > max_bytes:
+                raise InputError(f"zip expands beyond {max_bytes} bytes", field="multiscan")
+        try:
+            zf.extractall(dest)
+        except (zipfile.BadZipFile, OSError, EOFError) as exc:
+            raise InputError(f"corrupt zip: {exc}", field="multiscan") from None
+    return dest
+
+
+def find_recording(root: Path) -> Path:
+    """The folder holding a MultiScan recording (``<id>.json`` + ``<id>.jsonl``) under ``root``."""
+    for jsonl in sorted(root.rglob("*.jsonl")):
+        if jsonl.with_suffix(".json").exists() and "__MACOSX" not in jsonl.parts:
+            return jsonl.parent
+    raise InputError("the zip holds no MultiScan recording (<id>.json + <id>.jsonl)", field="multiscan")
+
+
+def _publish_new(st: SiteStore, survey_id: int, ids: np.ndarray, note: str) -> int:
+    """Publish the site's current members plus a new site-frame survey (merged when available)."""
+    try:
+        from dungeon.fingerprints.merge import merge_survey
+    except ImportError:
+        merge_survey = None
+    if merge_survey is not None and st.current_version() is not None:
+        return int(merge_survey(st, survey_id))
+    members = np.union1d(st.members(), ids)
+    return st.publish(members, note or f"survey {survey_id}")
+
+
+def import_table(data_dir: Path, site: str, path: Path, fmt: str, *, tz: str | None = None,
+                 name: str = "", publish: bool = True) -> dict[str, Any]:
+    """Read a fingerprint table (site frame) and store it as a survey; publish unless told not to."""
+    if fmt not in TABLE_FORMATS:
+        raise InputError(f"format {fmt!r} is not a fingerprint table: expected one of {', '.join(TABLE_FORMATS)}",
+                         field="format")
+    reader = get_reader(fmt)
+    opts = {"tz": tz} if (tz and fmt == "dungeon-csv") else {}
+    rec = reader.read(path, **opts)
+    table = rec.to_fingerprints()
+    if len(table) == 0:
+        raise InputError("the table has no fingerprints", path=path.name)
+    with open_site_for_write(data_dir, site) as st, st.transaction():
+        sid = st.add_survey(name or path.name, fmt, [path], frame="site", timezone=tz)
+        ids = st.add_fingerprints(sid, table)
+        version = _publish_new(st, sid, ids, f"upload {path.name}") if publish else None
+    return {"survey_id": sid, "fingerprints": int(len(ids)), "version": version, "frame": "site"}
+
+
+def ingest_recordings(data_dir: Path, site: str, wifi: Path, multiscan_zip: Path, *, tz: str,
+                      work: Path, max_bytes: int, name: str = "", publish: bool = True) -> dict[str, Any]:
+    """A WiFi CSV + a zipped MultiScan folder -> a survey, following the ingest policy.
+
+    The first survey of a site defines the site frame and is published at once; a later one is
+    stored in its own frame (``frame='own'``) and waits for `dungeon align`.
+    """
+    from dungeon.survey.assemble import assemble
+
+    folder = find_recording(safe_extract(multiscan_zip, work / "multiscan", max_bytes))
+    try:
+        capture = get_reader("wifi-csv").read(wifi, tz=tz)
+        rec = get_reader("multiscan").read(folder)
+        survey = assemble(capture, rec)
+    except DungeonError:
+        raise
+    except (ValueError, KeyError, IndexError, TypeError, OSError, EOFError) as exc:
+        raise InputError(f"survey could not be ingested: {type(exc).__name__}: {exc}") from None
+    table = survey.table
+    if len(table) == 0:
+        raise InputError("no WiFi scan could be paired with a camera position", field="wifi")
+    with open_site_for_write(data_dir, site) as st, st.transaction():
+        first = st.current_version() is None and not st.surveys()
+        sid = st.add_survey(
+            name or rec.id, "wifi-csv+multiscan", [wifi, folder], device=str(rec.device),
+            start_utc=_finite(survey.start_utc), end_utc=_finite(survey.end_utc), timezone=tz,
+            clock_offset_s=_finite(survey.clock.offset_s), frame="site" if first else "own",
+            meta={"stats": {k: v for k, v in survey.stats.items() if isinstance(v, (int, float, str))},
+                  "recording": rec.id},
+        )
+        ids = st.add_fingerprints(sid, table, pair_errors=survey.pair_errors_s, freqs=survey.freqs)
+        version = st.publish(ids, f"first survey {sid}") if (first and publish) else None
+    return {"survey_id": sid, "fingerprints": int(len(ids)), "version": version,
+            "frame": "site" if first else "own", "paired": survey.stats.get("paired"),
+            "clock_offset_s": _finite(survey.clock.offset_s),
+            "next": None if first else "run `dungeon align` to express it in the site frame, then publish"}
+
+
+def _finite(v: Any) -> float | None:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if np.isfinite(f) else None
+
+
+def save_upload(src: Any, dest_dir: Path, filename: str | None, field: str, max_bytes: int) -> Path:
+    """Copy an uploaded file object to ``dest_dir`` under a sanitised name; refuse empty or huge files."""
+    safe = PurePosixPath((filename or field).replace("\\", "/")).name or field
+    safe = "".join(c if c.isalnum() or c in "._-" else "_" for c in safe)[:120] or field
+    out = dest_dir / safe
+    n = 0
+    with open(out, "wb") as fh:
+        while chunk := src.read(1 << 20):
+            n += len(chunk)
+            if n > max_bytes:
+                raise InputError(f"uploaded file is larger than {max_bytes} bytes", field=field)
+            fh.write(chunk)
+    if n == 0:
+        raise InputError("uploaded file is empty", field=field)
+    return out
+
+
+def rebuild(data_dir: Path, site: str, surveys: list[int] | None, note: str) -> dict[str, Any]:
+    """Publish a new version from whole surveys (default: every survey in the site frame)."""
+    st = SiteStore.open(data_dir, site)
+    try:
+        known = {s["id"]: s for s in st.surveys()}
+        if surveys is None:
+            chosen = [i for i, s in known.items() if s["frame"] == "site"]
+        else:
+            chosen = []
+            for i in surveys:
+                if i not in known:
+                    raise NotFoundError(f"no survey {i} in site {site!r}", field="surveys")
+                if known[i]["frame"] != "site":
+                    raise ConflictError(f"survey {i} is not in the site frame yet: run `dungeon align` first",
+                                        field="surveys")
+                chosen.append(i)
+        if not chosen:
+            raise ConflictError(f"site {site!r} has no survey in the site frame to publish", field="surveys")
+        ids = np.concatenate([st.load_table(survey_id=i).ids for i in chosen])
+        if len(ids) == 0:
+            raise ConflictError("the chosen surveys hold no fingerprints", field="surveys")
+        v = st.publish(ids, note or f"rebuild from surveys {chosen}", meta={"surveys": chosen})
+        return {"version": v, "fingerprints": int(len(ids)), "surveys": chosen}
+    finally:
+        st.close()
+
+
+def cleanup(path: Path) -> None:
+    """Remove a temporary folder."""
+    shutil.rmtree(path, ignore_errors=True)

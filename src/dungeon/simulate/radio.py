@@ -1,0 +1,365 @@
+"""WiFi radio model: access points, multi-wall path loss, shadowing, fading, and change over days.
+
+Received power of radio ``a`` at point ``x`` (dBm)::
+
+    P = Ptx_a - PL0(f) - 10 n log10(max(d, 1 m)) - sum_walls L_w k(f) - n_floors L_f + S_a(x) + F + o_dev
+
+* Log-distance path loss with the free-space loss at 1 m (PL0 = 40.0 dB at 2.4 GHz, 46.4 dB at
+  5.2 GHz) and exponent ``n`` = 2 once walls are counted explicitly: the COST 231 multi-wall model
+  (Damosso (ed.), COST Action 231 final report, 1999, ch. 4.7), light walls 3.4 dB, heavy 6.9 dB,
+  floors 18.3 dB. Wall crossings are counted on the 2-D wall map; 5 GHz walls cost ``k`` = 1.6x
+  more (measured 5 GHz/2.4 GHz ratios in Zvanovec et al., "Wireless LAN networks design: site
+  survey or propagation modeling?", Radioengineering 12(4), 2003).
+* ``S_a``: log-normal shadowing with an exponential spatial correlation exp(-d / d_c)
+  (Gudmundson, "Correlation model for shadow fading in mobile radio systems", Electronics
+  Letters 27(23), 1991); indoor sigma 3-6 dB and d_c of a few metres (Rappaport, "Wireless
+  Communications", 2nd ed., 2002, sec. 4.11). Drawn as random Fourier features (a multivariate
+  Cauchy spectrum gives exactly the exponential kernel), so it is evaluated anywhere cheaply.
+* ``F``: per-scan fast fading, Gaussian in dB (sigma 2-3 dB for the averaged RSSI a phone reports;
+  Kaemarungsi & Krishnamurthy, "Properties of indoor received signal strength for WLAN location
+  fingerprinting", MobiQuitous 2004).
+* Receiver sensitivity: detection falls off around -92 dBm and nothing below -95 dBm is reported
+  (the real Equad-01 table has no reading below -95 dBm).
+* Change over days (:meth:`RadioMap.on_day`): transmit-power drift and radio-resource-management
+  power steps (enterprise controllers step power in 3 dB units), APs removed / added / moved,
+  and furniture/people as a partial re-draw of the shadowing field. Rates are tuned so a 1-NN
+  fingerprint map ages like the paper's Table 1 (about 3.3 m median after 1-2 days, 11 m after 10).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from dungeon.simulate.building import Building
+
+F_2G4 = (2412, 2437, 2462)
+F_5G = (5180, 5200, 5220, 5240, 5260, 5280, 5300, 5320, 5500, 5520, 5540, 5560, 5745, 5765, 5785, 5805)
+
+
+@dataclass(frozen=True)
+class RadioParams:
+    """Radio-model constants (defaults from the literature cited in the module docstring)."""
+
+    tx_power_dbm: tuple[float, float] = (10.0, 17.0)
+    pl0_2g4_db: float = 40.0
+    pl0_5g_db: float = 46.4
+    exponent: float = 3.2
+    wall_factor_5g: float = 1.6
+    floor_loss_db: float = 18.3
+    shadow_sigma_db: float = 4.0
+    shadow_decorrelation_m: float = 4.0
+    shadow_features: int = 48
+    fast_fading_db: float = 2.5
+    sensitivity_dbm: float = -95.0
+    detect_mid_dbm: float = -91.0  # 50 % detection probability
+    detect_width_db: float = 1.5
+    miss_prob: float = 0.03  # an AP above sensitivity missed by a scan anyway
+    ap_spacing_m: float = 18.0  # corridor APs, one every ~18 m of corridor
+    room_ap_fraction: float = 0.15
+    foreign_aps_per_1000m2: float = 2.5  # printers, hotspots, neighbours (2.4 GHz, weak)
+    ssids: tuple[str, ...] = ("DungeonNet", "DungeonNet-Guest")
+    # --- change over days (per day) ---
+    tx_drift_db_per_sqrt_day: float = 0.8
+    rrm_rate_per_day: float = 0.08  # probability/day that a radio's power gets a +-3/6 dB step
+    remove_rate_per_day: float = 0.015
+    add_rate_per_day: float = 0.01
+    move_rate_per_day: float = 0.01
+    env_decorrelation_days: float = 12.0  # furniture: shadowing re-drawn with rho = exp(-d/tau)
+    people_loss_db: float = 1.0  # per-day random body/crowd loss level (sigma)
+
+
+@dataclass
+class RadioMap:
+    """All radios of a building on one day, as arrays (one row per BSSID)."""
+
+    params: RadioParams
+    bssids: list[str]
+    ssids: list[str]
+    freqs: np.ndarray  # (R,) MHz
+    phys: np.ndarray  # (R,) physical AP index
+    tx: np.ndarray  # (R,) dBm
+    active: np.ndarray  # (R,) bool
+    foreign: np.ndarray  # (R,) bool
+    ap_pos: np.ndarray  # (P, 3) physical AP positions, building frame
+    ap_floor: np.ndarray  # (P,)
+    ap_kind: list[str]  # (P,) corridor/room/foreign
+    shadow_w: np.ndarray  # (P, F, 2) Fourier frequencies
+    shadow_b: np.ndarray  # (P, F) phases
+    shadow_w2: np.ndarray  # (P, F, 2) change-field frequencies (furniture/people)
+    shadow_b2: np.ndarray
+    env_mix: float = 0.0  # weight of the change field (0 on day 0)
+    extra_loss: np.ndarray | None = None  # (P,) people/crowd loss on this day
+    day: float = 0.0
+
+    # --- propagation -----------------------------------------------------------------
+    def _shadow(self, xy: np.ndarray) -> np.ndarray:
+        """Shadowing (N, P) in dB at points (N, 2)."""
+        p = self.params
+        F = self.shadow_w.shape[1]
+        ph = np.einsum("nd,pfd->npf", xy, self.shadow_w) + self.shadow_b[None]
+        s0 = np.cos(ph).sum(-1) * np.sqrt(2.0 / F)
+        if self.env_mix <= 0:
+            return p.shadow_sigma_db * s0
+        ph2 = np.einsum("nd,pfd->npf", xy, self.shadow_w2) + self.shadow_b2[None]
+        s1 = np.cos(ph2).sum(-1) * np.sqrt(2.0 / F)
+        rho = np.sqrt(1.0 - self.env_mix**2)
+        return p.shadow_sigma_db * (rho * s0 + self.env_mix * s1)
+
+    def mean_rssi(self, positions: np.ndarray, building: Building, floors: np.ndarray | None = None) -> np.ndarray:
+        """Local-mean received power (N, R) in dBm at building-frame points (no fast fading)."""
+        p = self.params
+        pos = np.atleast_2d(np.asarray(positions, dtype=float))
+        if floors is None:
+            floors = np.floor(pos[:, 2] / building.params.floor_height).astype(int)
+        walls = building.walls
+        wl = building.wall_loss_db
+        P = len(self.ap_pos)
+        loss_w = np.zeros((len(pos), P))
+        for k in range(P):
+            loss_w[:, k] = _wall_loss(pos[:, :2], self.ap_pos[k, :2], walls, wl)
+        d = np.linalg.norm(pos[:, None, :] - self.ap_pos[None], axis=-1)
+        nfl = np.abs(floors[:, None] - self.ap_floor[None])
+        shadow = self._shadow(pos[:, :2])
+        people = 0.0 if self.extra_loss is None else self.extra_loss[None]
+        is5 = self.freqs >= 5000
+        pl0 = np.where(is5, p.pl0_5g_db, p.pl0_2g4_db)
+        kw = np.where(is5, p.wall_factor_5g, 1.0)
+        ph = self.phys
+        rssi = (
+            self.tx[None]
+            - pl0[None]
+            - 10 * p.exponent * np.log10(np.maximum(d[:, ph], 1.0))
+            - loss_w[:, ph] * kw[None]
+            - nfl[:, ph] * p.floor_loss_db
+            + shadow[:, ph]
+            - (people[:, ph] if np.ndim(people) else 0.0)
+        )
+        rssi[:, ~self.active] = -np.inf
+        return rssi
+
+    def scan(self, mean: np.ndarray, rng: np.random.Generator, device_offset_db: float = 0.0) -> np.ndarray:
+        """Observed scans from local means: fading, offset, detection, 1 dB ints; NaN = not heard."""
+        p = self.params
+        obs = mean + rng.normal(0.0, p.fast_fading_db, mean.shape) + device_offset_db
+        prob = 1.0 / (1.0 + np.exp(-(obs - p.detect_mid_dbm) / p.detect_width_db))
+        heard = (obs >= p.sensitivity_dbm) & (rng.random(mean.shape) < prob * (1 - p.miss_prob))
+        out = np.where(heard, np.round(obs), np.nan)
+        return np.minimum(out, -20.0)
+
+    # --- change over days ------------------------------------------------------------------
+    def on_day(self, day: float, building: Building, seed: int) -> "RadioMap":
+        """This radio map ``day`` days later (day-0 map in, deterministic for ``seed``)."""
+        if day <= 0:
+            return self
+        p = self.params
+        rng = np.random.default_rng([seed, int(round(day * 1000)), 77])
+        R = len(self.bssids)
+        tx = self.tx + rng.normal(0, p.tx_drift_db_per_sqrt_day * np.sqrt(day), R)
+        steps = rng.random(R) < 1 - np.exp(-p.rrm_rate_per_day * day)
+        tx = tx + steps * rng.choice([-6.0, -3.0, 3.0, 6.0], R)
+        # physical APs removed / moved
+        P = len(self.ap_pos)
+        infra = np.array([k != "foreign" for k in self.ap_kind])
+        removed = rng.random(P) < 1 - np.exp(-p.remove_rate_per_day * day)
+        moved = (rng.random(P) < 1 - np.exp(-p.move_rate_per_day * day)) & ~removed
+        ap_pos = self.ap_pos.copy()
+        if moved.any():
+            ang = rng.uniform(0, 2 * np.pi, moved.sum())
+            dist = rng.uniform(5.0, 15.0, moved.sum())
+            ap_pos[moved, 0] = np.clip(ap_pos[moved, 0] + dist * np.cos(ang), 0.5, building.params.width - 0.5)
+            ap_pos[moved, 1] = np.clip(ap_pos[moved, 1] + dist * np.sin(ang), 0.5, building.params.depth - 0.5)
+        active = self.active & ~removed[self.phys]
+        # foreign APs come and go more (phones, hotspots): half of them replaced per ~10 days
+        foreign_gone = (rng.random(P) < 1 - np.exp(-0.07 * day)) & ~infra
+        active &= ~foreign_gone[self.phys]
+        new = replace(
+            self,
+            tx=tx,
+            active=active,
+            ap_pos=ap_pos,
+            env_mix=float(np.sqrt(1 - np.exp(-2 * day / p.env_decorrelation_days))),
+            extra_loss=np.abs(rng.normal(0, p.people_loss_db, P)),
+            day=float(day),
+        )
+        n_add = rng.poisson(p.add_rate_per_day * day * infra.sum())
+        if n_add:
+            new = _add_aps(new, building, rng, n_add, kind="room")
+        return new
+
+    def aps_json(self, building: Building) -> list[dict]:
+        """Every radio with its physical AP position (building frame) as JSON-ready dicts."""
+        out = []
+        for r, b in enumerate(self.bssids):
+            k = int(self.phys[r])
+            out.append(
+                {
+                    "bssid": b,
+                    "ssid": self.ssids[r],
+                    "freq": int(self.freqs[r]),
+                    "tx_power_dbm": round(float(self.tx[r]), 2),
+                    "active": bool(self.active[r]),
+                    "ap": k,
+                    "kind": self.ap_kind[k],
+                    "position": [round(float(v), 3) for v in self.ap_pos[k]],
+                    "floor": int(self.ap_floor[k]),
+                }
+            )
+        return out
+
+
+def _wall_loss(pts: np.ndarray, ap: np.ndarray, walls: np.ndarray, loss: np.ndarray) -> np.ndarray:
+    """Sum of the losses of walls crossed by the segments pts[i] -> ap (N,)."""
+    c, d = walls[:, :2], walls[:, 2:]
+    e = d - c  # (M, 2)
+
+    def cross(u, v):
+        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+    d1 = cross(e[None], pts[:, None] - c[None])  # (N, M)
+    d2 = cross(e, ap[None] - c)  # (M,)
+    ba = ap[None] - pts  # (N, 2)
+    d3 = cross(ba[:, None], c[None] - pts[:, None])
+    d4 = cross(ba[:, None], d[None] - pts[:, None])
+    hit = (d1 * d2[None] < 0) & (d3 * d4 < 0)
+    return hit.astype(float) @ loss
+
+
+def _add_aps(rm: RadioMap, building: Building, rng: np.random.Generator, n: int, kind: str) -> RadioMap:
+    """Append ``n`` new dual-band infrastructure APs in random rooms."""
+    rooms = list(building.rooms.values())
+    pos, fl = [], []
+    for _ in range(n):
+        x, y = rooms[int(rng.integers(len(rooms)))]
+        f = int(rng.integers(building.params.floors))
+        pos.append((x, y, building.floor_z(f) + building.params.wall_height - 0.2))
+        fl.append(f)
+    spec = _radios_for(rng, len(rm.ap_pos), np.array(pos), rm.params, kind)
+    return _append(rm, np.array(pos), np.array(fl), [kind] * n, spec, rng)
+
+
+def _radios_for(rng, first_phys: int, pos: np.ndarray, p: RadioParams, kind: str):
+    bssids, ssids, freqs, phys, tx, foreign = [], [], [], [], [], []
+    for k in range(len(pos)):
+        if kind == "foreign":
+            mac = rng.integers(0, 256, 6)
+            mac[0] = (mac[0] & 0xFC) | 0x02  # locally administered (hotspots, printers)
+            bssids.append(":".join(f"{v:02x}" for v in mac))
+            ssids.append("" if rng.random() < 0.2 else f"Device-{int(rng.integers(1000, 9999))}")
+            freqs.append(int(rng.choice(F_2G4)))
+            phys.append(first_phys + k)
+            tx.append(float(rng.uniform(5.0, 12.0)))
+            foreign.append(True)
+            continue
+        base = int(rng.integers(0, 1 << 16))
+        b1, b2 = base >> 8, base & 0xFF
+        b3 = int(rng.integers(0, 16)) << 4 & 0xE0
+        f24, f5 = int(rng.choice(F_2G4)), int(rng.choice(F_5G))
+        t24, t5 = rng.uniform(*p.tx_power_dbm), rng.uniform(*p.tx_power_dbm)
+        for band, (f, t) in enumerate(((f24, t24), (f5, t5))):
+            for s, name in enumerate(p.ssids):
+                bssids.append(f"04:bd:88:{b1:02x}:{b2:02x}:{b3 | band << 4 | s:02x}")
+                ssids.append(name)
+                freqs.append(f)
+                phys.append(first_phys + k)
+                tx.append(float(t))
+                foreign.append(False)
+    return bssids, ssids, np.array(freqs), np.array(phys), np.array(tx), np.array(foreign, dtype=bool)
+
+
+def _features(rng: np.random.Generator, n: int, p: RadioParams) -> tuple[np.ndarray, np.ndarray]:
+    """Random Fourier features of the 2-D exponential kernel exp(-r / d_c)."""
+    z = rng.normal(size=(n, p.shadow_features, 2))
+    u = np.abs(rng.normal(size=(n, p.shadow_features, 1))) + 1e-9
+    w = z / (u * p.shadow_decorrelation_m)  # multivariate Cauchy, scale 1/d_c
+    b = rng.uniform(0, 2 * np.pi, (n, p.shadow_features))
+    return w, b
+
+
+def _append(rm: RadioMap, pos, fl, kinds, spec, rng) -> RadioMap:
+    bssids, ssids, freqs, phys, tx, foreign = spec
+    w, b = _features(rng, len(pos), rm.params)
+    w2, b2 = _features(rng, len(pos), rm.params)
+    extra = None if rm.extra_loss is None else np.concatenate([rm.extra_loss, np.zeros(len(pos))])
+    return replace(
+        rm,
+        bssids=rm.bssids + bssids,
+        ssids=rm.ssids + ssids,
+        freqs=np.concatenate([rm.freqs, freqs]).astype(int),
+        phys=np.concatenate([rm.phys, phys]).astype(int),
+        tx=np.concatenate([rm.tx, tx]),
+        active=np.concatenate([rm.active, np.ones(len(bssids), dtype=bool)]),
+        foreign=np.concatenate([rm.foreign, foreign]),
+        ap_pos=np.concatenate([rm.ap_pos, pos]),
+        ap_floor=np.concatenate([rm.ap_floor, fl]).astype(int),
+        ap_kind=rm.ap_kind + list(kinds),
+        shadow_w=np.concatenate([rm.shadow_w, w]),
+        shadow_b=np.concatenate([rm.shadow_b, b]),
+        shadow_w2=np.concatenate([rm.shadow_w2, w2]),
+        shadow_b2=np.concatenate([rm.shadow_b2, b2]),
+        extra_loss=extra,
+    )
+
+
+def make_radio_map(building: Building, params: RadioParams | None = None, seed: int = 0) -> RadioMap:
+    """Place APs in corridors and rooms of every floor and draw their radios (day 0)."""
+    p = params or RadioParams()
+    rng = np.random.default_rng([seed, 4242])
+    bp = building.params
+    pos, fl, kinds = [], [], []
+    for f in range(bp.floors):
+        zc = building.floor_z(f) + bp.wall_height - 0.2
+        for (x0, y0), (x1, y1) in building.segments:
+            length = float(np.hypot(x1 - x0, y1 - y0))
+            n = max(0, int(round(length / p.ap_spacing_m)))
+            if n == 0 and rng.random() < length / p.ap_spacing_m:
+                n = 1
+            for t in (np.arange(n) + rng.uniform(0.2, 0.8, n)) / max(n, 1):
+                pos.append((x0 + t * (x1 - x0), y0 + t * (y1 - y0), zc))
+                fl.append(f)
+                kinds.append("corridor")
+        for (x, y) in building.rooms.values():
+            if rng.random() < p.room_ap_fraction:
+                pos.append((x + rng.uniform(-1, 1), y + rng.uniform(-1, 1), zc))
+                fl.append(f)
+                kinds.append("room")
+    n_infra = len(pos)
+    area = bp.width * bp.depth * bp.floors
+    n_foreign = rng.poisson(p.foreign_aps_per_1000m2 * area / 1000.0)
+    for _ in range(n_foreign):
+        f = int(rng.integers(bp.floors))
+        pos.append((rng.uniform(1, bp.width - 1), rng.uniform(1, bp.depth - 1), building.floor_z(f) + rng.uniform(0.5, 2.0)))
+        fl.append(f)
+        kinds.append("foreign")
+    pos_a, fl_a = np.array(pos, dtype=float).reshape(-1, 3), np.array(fl, dtype=int)
+    empty = RadioMap(
+        params=p,
+        bssids=[],
+        ssids=[],
+        freqs=np.zeros(0, int),
+        phys=np.zeros(0, int),
+        tx=np.zeros(0),
+        active=np.zeros(0, bool),
+        foreign=np.zeros(0, bool),
+        ap_pos=np.zeros((0, 3)),
+        ap_floor=np.zeros(0, int),
+        ap_kind=[],
+        shadow_w=np.zeros((0, p.shadow_features, 2)),
+        shadow_b=np.zeros((0, p.shadow_features)),
+        shadow_w2=np.zeros((0, p.shadow_features, 2)),
+        shadow_b2=np.zeros((0, p.shadow_features)),
+    )
+    rm = _append(empty, pos_a[:n_infra], fl_a[:n_infra], kinds[:n_infra], _radios_for(rng, 0, pos_a[:n_infra], p, "infra"), rng)
+    rm = _append(
+        rm, pos_a[n_infra:], fl_a[n_infra:], kinds[n_infra:], _radios_for(rng, n_infra, pos_a[n_infra:], p, "foreign"), rng
+    )
+    return rm
+
+
+def radio_params_json(p: RadioParams) -> dict:
+    """Radio parameters as JSON-ready data."""
+    d = asdict(p)
+    d["tx_power_dbm"] = list(p.tx_power_dbm)
+    d["ssids"] = list(p.ssids)
+    return d

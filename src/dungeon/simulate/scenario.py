@@ -1,0 +1,217 @@
+"""A multi-day scenario: the survey on day 0 and test walks on later days, with ground truth.
+
+``simulate_scenario(out, seed, days, minutes)`` writes ``out/dayNN/`` per day, each with one
+``WiFiCapture_*.csv``, one MultiScan recording folder and ``truth/``:
+
+* ``trajectory.jsonl``: true camera positions, original layout (epoch ns, location in the
+  recording's own ARKit frame, y up);
+* ``poses.npz``: ``times_ns`` (true UTC), ``uptime_ns``, ``true_c2w`` and ``reported_c2w``
+  (N, 4, 4) in the ARKit frame, ``pos_building`` (N, 3);
+* ``transform.json``: ``arkit_to_building`` 4x4 (row-major) from the recording's ARKit frame to
+  the building frame (z up);
+* ``clock.json``: the phone and iPad clock offsets (and boot times);
+* ``aps.json``: every radio that day; ``walls.json``: the wall map; ``building.json``: parameters;
+* ``scans.npz`` (extra): each fresh WiFi scan's true time, building-frame position and RSSI.
+
+Deterministic for a seed: every random draw comes from generators seeded by (seed, day, purpose).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Callable, Iterable
+from zoneinfo import ZoneInfo
+
+import numpy as np
+
+from dungeon.errors import ConfigError
+from dungeon.simulate.building import Building, BuildingParams, make_building
+from dungeon.simulate.radio import RadioMap, RadioParams, make_radio_map, radio_params_json
+from dungeon.simulate.walker import Walk, WalkParams, simulate_walk
+from dungeon.simulate.writers import recording_id, scan_times, write_multiscan, write_wifi_csv
+
+DEFAULT_START = "2023-12-06 22:25:14"
+
+
+@dataclass
+class DayOutput:
+    """What one simulated day wrote."""
+
+    day: int
+    folder: Path
+    wifi_csv: Path
+    recording: Path
+    truth: Path
+    frames: int
+    scans: int
+
+
+@dataclass
+class Scenario:
+    """A written scenario: its building, day-0 radio map and per-day outputs."""
+
+    out: Path
+    seed: int
+    building: Building
+    radio: RadioMap
+    days: list[DayOutput] = field(default_factory=list)
+
+    def day(self, d: int) -> DayOutput:
+        """The output of day ``d``."""
+        for x in self.days:
+            if x.day == d:
+                return x
+        raise KeyError(d)
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(path.name + ".part")
+    with open(tmp, "w") as fh:
+        json.dump(obj, fh, indent=1)
+    os.replace(tmp, path)
+
+
+def simulate_day(
+    out: Path,
+    day: int,
+    building: Building,
+    radio0: RadioMap,
+    seed: int,
+    minutes: float,
+    walk_params: WalkParams,
+    start_epoch: float,
+    tz: str = "America/New_York",
+    full_width: bool = True,
+    device_offset_db: float = 0.0,
+    progress: Callable[[int], None] | None = None,
+) -> DayOutput:
+    """Simulate and write one day's walk (WiFi CSV, MultiScan folder, truth/)."""
+    rng = np.random.default_rng([seed, day, 1])
+    folder = out / f"day{day:02d}"
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    truth = folder / "truth"
+    truth.mkdir()
+    walk: Walk = simulate_walk(building, minutes, np.random.default_rng([seed, day, 2]), walk_params)
+    T = start_epoch + walk.t
+    # clocks: the iPad's and the phone's wall clocks are off the true time by known amounts
+    ipad_off = float(rng.normal(0.0, 0.3))
+    phone_off = float(rng.normal(0.0, 1.5))
+    ipad_boot = start_epoch - float(rng.uniform(2e4, 8e5))
+    phone_boot = start_epoch - float(rng.uniform(2e4, 8e5))
+    uptime_ns = np.round((T - ipad_boot) * 1e9).astype(np.int64)
+    unix_s = np.floor(T + ipad_off + 0.002).astype(np.int64)
+    # WiFi: the phone starts a few seconds before the iPad and stops after it
+    w0 = start_epoch - float(rng.uniform(2.0, 8.0))
+    w1 = T[-1] + float(rng.uniform(2.0, 5.0))
+    st = scan_times(w0, w1, rng)
+    tt = np.clip(st, T[0], T[-1])
+    spos = np.stack([np.interp(tt, T, walk.pos_b[:, k]) for k in range(3)], 1)
+    radio = radio0.on_day(day, building, seed)
+    mean = radio.mean_rssi(spos, building)
+    rssi = radio.scan(mean, np.random.default_rng([seed, day, 3]), device_offset_db)
+    csv_path, ticks = write_wifi_csv(
+        folder, w0, w1, st, rssi, radio.bssids, radio.ssids, radio.freqs, rng, tz=tz,
+        phone_clock_offset_s=phone_off, phone_boot_epoch=phone_boot, full_width=full_width,
+    )
+    rid = recording_id(start_epoch + ipad_off, tz, rng)
+    device_id = str(np.random.default_rng([seed, 99]).integers(1 << 62))
+    rec = write_multiscan(
+        folder, rid, uptime_ns, unix_s, walk.reported_c2w, walk.pos_b, walk.rot_b, building,
+        np.random.default_rng([seed, day, 4]), walk_params.fps, device_id, progress=progress,
+    )
+    # --- truth ---
+    times_ns = np.round(T * 1e9).astype(np.int64)
+    with open(truth / "trajectory.jsonl", "w") as fh:
+        for tn, p in zip(times_ns, walk.true_c2w[:, :3, 3]):
+            fh.write(json.dumps({"timestamp": int(tn), "location": [float(v) for v in p]}) + "\n")
+    np.savez_compressed(
+        truth / "poses.npz", times_ns=times_ns, uptime_ns=uptime_ns, true_c2w=walk.true_c2w,
+        reported_c2w=walk.reported_c2w, pos_building=walk.pos_b,
+    )
+    np.savez_compressed(
+        truth / "scans.npz", times=st, pos_building=spos, rssi=rssi, bssids=np.array(radio.bssids),
+        tick_times=ticks.tick_times, tick_scan=ticks.scan_index,
+    )
+    _write_json(truth / "transform.json", {
+        "arkit_to_building": walk.arkit_to_building.tolist(),
+        "from": "the recording's ARKit world frame (metres, y up)",
+        "to": "building frame (metres, z up); walls.json and aps.json are in it",
+        "recording": rid,
+    })
+    _write_json(truth / "clock.json", {
+        "ipad_clock_minus_true_s": ipad_off,
+        "phone_clock_minus_true_s": phone_off,
+        "phone_minus_ipad_s": phone_off - ipad_off,
+        "ipad_boot_epoch_s": ipad_boot,
+        "phone_boot_epoch_s": phone_boot,
+        "recording_start_true_epoch_s": float(T[0]),
+        "timezone": tz,
+        "note": "uptime_ns = (true - ipad_boot) * 1e9; timestamp_unix = floor(true + ipad offset); "
+        "write_time = local(true + phone offset); csv time = (last seen true + phone offset - phone_boot) us",
+    })
+    _write_json(truth / "aps.json", {"day": day, "radios": radio.aps_json(building)})
+    _write_json(truth / "walls.json", building.wall_map())
+    _write_json(truth / "building.json", {**building.to_json(), "radio": radio_params_json(radio.params),
+                                          "walk": asdict(walk_params), "seed": seed, "day": day})
+    return DayOutput(day, folder, csv_path, rec, truth, len(T), len(st))
+
+
+def simulate_scenario(
+    out: str | Path,
+    seed: int = 7,
+    days: Iterable[int] = (0, 1, 2, 10),
+    minutes: float = 5.0,
+    test_minutes: float | None = None,
+    building: BuildingParams | dict | None = None,
+    radio: RadioParams | dict | None = None,
+    walk: WalkParams | dict | None = None,
+    tz: str = "America/New_York",
+    start: str = DEFAULT_START,
+    full_width: bool = True,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> Scenario:
+    """Write the day-0 survey and later test walks under ``out/dayNN/`` (deterministic for seed)."""
+    out = Path(out)
+    days = sorted({int(d) for d in days})
+    if not days or days[0] < 0:
+        raise ConfigError("days must be non-negative integers", field="days")
+    if minutes <= 0 or minutes > 120:
+        raise ConfigError(f"minutes must be in (0, 120], got {minutes}", field="minutes")
+    bp = building if isinstance(building, BuildingParams) else BuildingParams(**{"seed": seed, **(building or {})})
+    rp = radio if isinstance(radio, RadioParams) else RadioParams(**(radio or {}))
+    wp = walk if isinstance(walk, WalkParams) else WalkParams(**(walk or {}))
+    try:
+        zone = ZoneInfo(tz)
+    except Exception as exc:  # noqa: BLE001
+        raise ConfigError(f"unknown timezone {tz!r}", field="tz") from exc
+    try:
+        t0 = datetime.strptime(start, "%Y-%m-%d %H:%M:%S").replace(tzinfo=zone).timestamp()
+    except ValueError as exc:
+        raise ConfigError(f"start must be 'YYYY-MM-DD HH:MM:SS', got {start!r}", field="start") from exc
+    b = make_building(bp)
+    rm = make_radio_map(b, rp, seed=seed)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = Scenario(out=out, seed=seed, building=b, radio=rm)
+    tm = minutes if test_minutes is None else test_minutes
+    for d in days:
+        rng = np.random.default_rng([seed, d, 0])
+        start_d = t0 + d * 86400.0 + (0.0 if d == 0 else float(rng.uniform(-3 * 3600, 3 * 3600)))
+        mins = minutes if d == 0 else tm
+        n_frames = int(mins * 60 * wp.fps)
+        cb = None
+        if progress is not None:
+            progress(f"day {d:02d}", 0, n_frames)
+            cb = lambda k, _d=d, _n=n_frames: progress(f"day {_d:02d}", k, _n)  # noqa: E731
+        sc.days.append(simulate_day(out, d, b, rm, seed, mins, wp, start_d, tz=tz, full_width=full_width, progress=cb))
+    _write_json(out / "scenario.json", {
+        "seed": seed, "days": days, "minutes": minutes, "test_minutes": tm, "timezone": tz, "start": start,
+        "folders": [str(x.folder.name) for x in sc.days],
+    })
+    return sc

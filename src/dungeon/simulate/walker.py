@@ -1,0 +1,208 @@
+"""A surveyor walking the corridors: route with loops and revisits, camera poses, ARKit-like drift.
+
+The true walk is kept in the building frame (z up). Each recording gets its own ARKit frame
+(y up, origin at the first camera position, -z along the first horizontal view direction, as
+ARKit's gravity-aligned world), and the reported poses drift like visual-inertial odometry
+without loop closure: a slowly varying yaw error about gravity and a scale/translation error
+proportional to the distance walked (defaults after the prototype in DESIGN.md: 0.75 deg/min and
+1.5 % of distance).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dungeon.simulate.building import Building
+from dungeon.types import ARKIT_TO_SITE
+
+
+@dataclass(frozen=True)
+class WalkParams:
+    """How the surveyor walks and holds the iPad."""
+
+    speed: float = 1.2  # m/s
+    fps: float = 10.0  # camera records a second written by the simulator (real app: 60)
+    camera_height: float = 1.35  # above the floor
+    pitch_deg: float = -12.0
+    sweep_deg: float = 55.0  # the camera turns to the walls and back
+    sweep_period_s: float = 14.0
+    lateral_m: float = 0.3  # slow wander across the corridor
+    drop_prob: float = 0.01  # dropped camera frames
+    yaw_drift_deg_per_min: float = 0.75
+    yaw_walk_deg_per_sqrt_min: float = 0.3
+    scale_error: float = 0.015
+    lateral_drift: float = 0.005  # random-walk translation error per metre walked
+    vertical_drift_m_per_sqrt_min: float = 0.01
+    jitter_m: float = 0.002
+
+
+@dataclass
+class Walk:
+    """A true walk and its ARKit-like recording."""
+
+    t: np.ndarray  # (N,) seconds from the first frame
+    pos_b: np.ndarray  # (N, 3) true camera positions, building frame
+    rot_b: np.ndarray  # (N, 3, 3) true camera-to-building rotations (ARKit camera axes)
+    arkit_to_building: np.ndarray  # (4, 4)
+    true_c2w: np.ndarray  # (N, 4, 4) true camera-to-ARKit-world
+    reported_c2w: np.ndarray  # (N, 4, 4) drifting poses as ARKit would report them
+    floor: int = 0
+
+    @property
+    def phone_pos_b(self) -> np.ndarray:
+        """Where the phone (taped to the iPad) is: the camera position, building frame."""
+        return self.pos_b
+
+
+def _rz(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(np.shape(a) + (3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1], out[..., 2, 2] = c, -s, s, c, 1.0
+    return out
+
+
+def _ry(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(np.shape(a) + (3, 3))
+    out[..., 0, 0], out[..., 0, 2], out[..., 2, 0], out[..., 2, 2], out[..., 1, 1] = c, s, -s, c, 1.0
+    return out
+
+
+def plan_route(building: Building, length_m: float, rng: np.random.Generator, start: int | None = None) -> np.ndarray:
+    """Corridor waypoints (K, 2): a walk preferring unvisited corridors, so it loops and revisits."""
+    nodes, edges = building.corridor_graph()
+    adj: dict[int, list[int]] = {i: [] for i in range(len(nodes))}
+    for a, b in edges:
+        adj[a].append(b)
+        adj[b].append(a)
+    visits: dict[tuple[int, int], int] = {}
+    cur = int(rng.integers(len(nodes))) if start is None else start
+    prev = -1
+    route = [cur]
+    total = 0.0
+    while total < length_m:
+        nbrs = adj[cur]
+        if not nbrs:
+            break
+        score = []
+        for n in nbrs:
+            key = (min(cur, n), max(cur, n))
+            s = visits.get(key, 0) * 2.0 + rng.random()
+            if n == prev and len(nbrs) > 1:
+                s += 3.0  # avoid turning back unless at a dead end
+            score.append(s)
+        nxt = nbrs[int(np.argmin(score))]
+        key = (min(cur, nxt), max(cur, nxt))
+        visits[key] = visits.get(key, 0) + 1
+        total += float(np.linalg.norm(nodes[nxt] - nodes[cur]))
+        prev, cur = cur, nxt
+        route.append(cur)
+    return nodes[route]
+
+
+def _resample(wp: np.ndarray, step: float) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-6])
+    wp = wp[keep]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wp, axis=0), axis=1))])
+    q = np.arange(0.0, s[-1], step)
+    return np.stack([np.interp(q, s, wp[:, 0]), np.interp(q, s, wp[:, 1])], 1)
+
+
+def _smooth(x: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1:
+        return x
+    k = np.ones(n) / n
+    pad = np.concatenate([np.repeat(x[:1], n, 0), x, np.repeat(x[-1:], n, 0)])
+    out = np.stack([np.convolve(pad[:, d], k, mode="same") for d in range(x.shape[1])], 1)
+    return out[n:-n]
+
+
+def simulate_walk(
+    building: Building,
+    minutes: float,
+    rng: np.random.Generator,
+    params: WalkParams | None = None,
+    floor: int = 0,
+) -> Walk:
+    """A walk of ``minutes`` along the corridors of ``floor``: true poses and drifting ARKit poses."""
+    p = params or WalkParams()
+    duration = minutes * 60.0
+    wp = plan_route(building, p.speed * duration * 1.05 + 5.0, rng)
+    # speed varies slowly (stops at corners are implicit in the smoothing)
+    dt = 1.0 / p.fps
+    path = _resample(wp, 0.05)
+    path = _smooth(path, int(1.6 / 0.05))  # round the corners over ~1.6 m
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    n = int(duration * p.fps)
+    t = np.arange(n) * dt
+    v = p.speed * (1.0 + 0.12 * np.sin(2 * np.pi * t / 23.0 + rng.uniform(0, 6)) + 0.05 * np.sin(2 * np.pi * t / 5.3))
+    dist = np.concatenate([[0.0], np.cumsum(v[:-1] * dt)])
+    dist = np.minimum(dist, s[-1])
+    xy = np.stack([np.interp(dist, s, path[:, 0]), np.interp(dist, s, path[:, 1])], 1)
+    # heading from the direction of travel, smoothed
+    ahead = np.stack([np.interp(np.minimum(dist + 0.6, s[-1]), s, path[:, 0]), np.interp(np.minimum(dist + 0.6, s[-1]), s, path[:, 1])], 1)
+    d = ahead - xy
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    for i in range(1, n):  # hold the heading when standing still
+        if np.hypot(*d[i]) < 1e-3:
+            heading[i] = heading[i - 1]
+    normal = np.stack([-np.sin(heading), np.cos(heading)], 1)
+    wander = p.lateral_m * np.sin(2 * np.pi * t / 17.0 + rng.uniform(0, 6)) * np.sin(2 * np.pi * t / 41.0 + 1.0)
+    xy = xy + normal * wander[:, None]
+    z = building.floor_z(floor) + p.camera_height + 0.015 * np.sin(2 * np.pi * t * 1.8)
+    pos_b = np.column_stack([xy, z])
+    yaw = heading + np.deg2rad(p.sweep_deg) * np.sin(2 * np.pi * t / p.sweep_period_s + rng.uniform(0, 6))
+    pitch = np.deg2rad(p.pitch_deg) + np.deg2rad(3.0) * np.sin(2 * np.pi * t / 9.0)
+    roll = np.deg2rad(1.5) * np.sin(2 * np.pi * t / 7.0)
+    rot_b = camera_rotation(yaw, pitch, roll)
+
+    # ARKit world: origin at the first camera position, -z along the first horizontal view direction
+    yaw0 = float(yaw[0])
+    R_ab = _rz(np.array(yaw0 - np.pi / 2)) @ ARKIT_TO_SITE
+    T = np.eye(4)
+    T[:3, :3] = R_ab
+    T[:3, 3] = pos_b[0]
+    Tinv = np.linalg.inv(T)
+    true_c2w = np.tile(np.eye(4), (n, 1, 1))
+    true_c2w[:, :3, :3] = Tinv[:3, :3] @ rot_b
+    true_c2w[:, :3, 3] = (pos_b - pos_b[0]) @ R_ab  # R_ab^T (p - p0)
+    reported = arkit_drift(true_c2w, t, p, rng)
+    keep = rng.random(n) >= p.drop_prob
+    keep[0] = True
+    return Walk(t[keep], pos_b[keep], rot_b[keep], T, true_c2w[keep], reported[keep], floor)
+
+
+def camera_rotation(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    """Camera-to-building rotations (N, 3, 3), ARKit camera axes (x right, y up, z back)."""
+    f = np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)], -1)
+    right0 = np.stack([np.sin(yaw), -np.cos(yaw), np.zeros_like(yaw)], -1)
+    up0 = np.cross(right0, f)
+    cr, sr = np.cos(roll)[:, None], np.sin(roll)[:, None]
+    right = cr * right0 + sr * up0
+    up = -sr * right0 + cr * up0
+    return np.stack([right, up, -f], -1)
+
+
+def arkit_drift(true_c2w: np.ndarray, t: np.ndarray, p: WalkParams, rng: np.random.Generator) -> np.ndarray:
+    """Reported poses: true increments rotated by a drifting yaw and scaled (no loop closure)."""
+    n = len(t)
+    dt = np.diff(t, prepend=t[0])
+    mins = dt / 60.0
+    rate = rng.normal(0.0, 1.0) * np.deg2rad(p.yaw_drift_deg_per_min)
+    theta = np.cumsum(rate * mins + rng.normal(0, 1, n) * np.deg2rad(p.yaw_walk_deg_per_sqrt_min) * np.sqrt(mins))
+    scale = 1.0 + rng.normal(0.0, p.scale_error)
+    pos = true_c2w[:, :3, 3]
+    step = np.diff(pos, axis=0, prepend=pos[:1])
+    Ry = _ry(theta)
+    moved = np.linalg.norm(step, axis=1)
+    lateral = np.cumsum(rng.normal(0, 1, (n, 3)) * (p.lateral_drift * np.sqrt(np.maximum(moved, 1e-9)))[:, None], 0)
+    lateral[:, 1] = np.cumsum(rng.normal(0, 1, n) * p.vertical_drift_m_per_sqrt_min * np.sqrt(mins))
+    rep_step = np.einsum("nij,nj->ni", Ry, step) * scale
+    rep_pos = np.cumsum(rep_step, 0) + lateral + rng.normal(0, p.jitter_m, (n, 3))
+    out = true_c2w.copy()
+    out[:, :3, :3] = Ry @ true_c2w[:, :3, :3]
+    out[:, :3, 3] = rep_pos
+    return out

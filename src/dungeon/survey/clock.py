@@ -1,0 +1,107 @@
+"""Clock sync between the phone (WiFi) and the iPad (camera): overlap check and offset estimate.
+
+Convention: ``offset_s`` is added to phone times to put them on the camera clock
+(``camera_time = phone_time + offset_s``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from dungeon.errors import AlignmentError
+from dungeon.survey.pairing import interpolate
+from dungeon.types import Scan, Trajectory
+
+
+def _iso(t: float) -> str:
+    return datetime.fromtimestamp(t, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+def check_overlap(
+    wifi: tuple[float, float], camera: tuple[float, float], *, offset_s: float = 0.0,
+    wifi_path: str | Path | None = None, min_overlap_s: float = 1.0,
+) -> float:
+    """Seconds of overlap of the two time ranges; AlignmentError naming a likely cause when none."""
+    w0, w1 = wifi[0] + offset_s, wifi[1] + offset_s
+    c0, c1 = camera
+    overlap = min(w1, c1) - max(w0, c0)
+    if overlap >= min_overlap_s:
+        return float(overlap)
+    shift = ((c0 + c1) - (w0 + w1)) / 2
+    hours = shift / 3600
+    hint = ""
+    if abs(hours) >= 0.5:
+        hint = f" (they are {hours:+.2f} h apart: wrong --tz?)"
+    raise AlignmentError(
+        f"WiFi capture {_iso(w0)} .. {_iso(w1)} and camera recording {_iso(c0)} .. {_iso(c1)} do not overlap"
+        f"{hint}: expected the two devices to record the same walk",
+        path=wifi_path, field="tz",
+    )
+
+
+@dataclass
+class ClockEstimate:
+    """The phone-to-camera offset, how it was obtained, and its uncertainty (s)."""
+
+    offset_s: float
+    method: str
+    uncertainty_s: float
+    curve: list[tuple[float, float]] = field(default_factory=list)
+    note: str = ""
+
+    def as_dict(self) -> dict:
+        """JSON-ready summary (without the full curve)."""
+        return {"offset_s": self.offset_s, "method": self.method, "uncertainty_s": self.uncertainty_s, "note": self.note}
+
+
+def estimate_offset(
+    scans: Sequence[Scan], traj: Trajectory, *, search_s: float = 5.0, step_s: float = 0.1,
+    k: int = 3, exclude_s: float = 20.0, fill: float = -100.0,
+) -> ClockEstimate:
+    """Offset that makes signal-alike scans (far apart in time) closest in space.
+
+    For each scan, its ``k`` nearest scans in signal space among those more than ``exclude_s``
+    away in time are fixed once; for each candidate offset the positions are re-interpolated
+    and the median distance between these pairs is the cost. Revisits walked in opposite
+    directions make the minimum sharp; when the cost curve is flat the estimate is reported as
+    unidentifiable and the offset stays 0.
+    """
+    if len(scans) < 10:
+        return ClockEstimate(0.0, "assumed", float("inf"), note="too few scans to estimate; assumed 0")
+    bssids = sorted({r.bssid for s in scans for r in s.readings})
+    col = {b: j for j, b in enumerate(bssids)}
+    x = np.full((len(scans), len(bssids)), fill, dtype=np.float32)
+    for i, s in enumerate(scans):
+        for r in s.readings:
+            x[i, col[r.bssid]] = r.rssi
+    t = np.array([s.time for s in scans])
+    sq = (x.astype(np.float64) ** 2).sum(1)
+    d = sq[:, None] + sq[None, :] - 2 * x.astype(np.float64) @ x.T.astype(np.float64)
+    d[np.abs(t[:, None] - t[None, :]) < exclude_s] = np.inf
+    kk = min(k, len(scans) - 1)
+    nn = np.argsort(d, axis=1)[:, :kk]
+    valid = np.isfinite(np.take_along_axis(d, nn, axis=1))
+    offsets = np.arange(-search_s, search_s + step_s / 2, step_s)
+    costs = []
+    for o in offsets:
+        p = interpolate(traj, t + o, max_gap_s=np.inf).positions
+        dist = np.linalg.norm(p[:, None, :] - p[nn], axis=2)
+        m = valid & np.isfinite(dist)
+        costs.append(float(np.median(dist[m])) if m.sum() >= 10 else np.nan)
+    c = np.asarray(costs)
+    curve = [(float(o), float(v)) for o, v in zip(offsets, c)]
+    if np.all(~np.isfinite(c)):
+        return ClockEstimate(0.0, "assumed", float("inf"), curve, "no revisits to estimate from; assumed 0")
+    best = int(np.nanargmin(c))
+    lo, hi = np.nanmin(c), np.nanmax(c)
+    # uncertainty: the offsets whose cost is within 5 % of the range above the minimum
+    near = offsets[np.isfinite(c) & (c <= lo + 0.05 * (hi - lo))]
+    unc = float(max(step_s / 2, (near.max() - near.min()) / 2))
+    if hi - lo < 0.05 * max(lo, 1e-6) or unc >= search_s * 0.8:
+        return ClockEstimate(0.0, "assumed", float("inf"), curve, "cost curve flat: offset not identifiable; assumed 0")
+    return ClockEstimate(float(offsets[best]), "estimated", unc, curve)

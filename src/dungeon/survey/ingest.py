@@ -1,0 +1,250 @@
+"""Library side of `dungeon ingest` / `dungeon import` / `dungeon info`: read, validate, store.
+
+Everything is read and validated before the site file is opened, and written in one transaction,
+so a bad input leaves the data directory exactly as it was.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from dungeon.errors import ConfigError, ConflictError, InputError
+from dungeon.fingerprints.store import SiteStore, open_site_for_write, site_path
+from dungeon.recordings.base import FORMATS, get_reader
+from dungeon.survey.assemble import Survey, SurveyOptions, assemble
+from dungeon.types import FingerprintTable
+
+#: formats that `dungeon import` turns into fingerprints directly
+IMPORTABLE = ("dungeon-csv", "ms-trace", "uji", "uji-longterm")
+
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass
+class ImportResult:
+    """What one import or ingest stored."""
+
+    site: str
+    survey_ids: list[int]
+    fingerprints: int
+    access_points: int
+    version: int | None
+    frame: str
+    stats: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        """JSON-ready."""
+        return {
+            "site": self.site, "surveys": self.survey_ids, "fingerprints": self.fingerprints,
+            "access_points": self.access_points, "version": self.version, "frame": self.frame, **self.stats,
+        }
+
+
+def _publish_after(store: SiteStore, survey_ids: Sequence[int], new_ids: np.ndarray, note: str) -> int:
+    """Publish a site-frame import: merge when the merge module can, else current ∪ new."""
+    if store.current_version() is None:
+        return store.publish(new_ids, note)
+    try:
+        from dungeon.fingerprints.merge import merge_survey
+    except ImportError:
+        merge_survey = None
+    if merge_survey is not None and len(survey_ids) == 1:
+        try:
+            return merge_survey(store, survey_ids[0])
+        except ConflictError:  # no overlap with the site: keep everything
+            pass
+    return store.publish(np.union1d(store.members(), new_ids), note)
+
+
+def import_table(
+    path: str | Path, fmt: str, data_dir: str | Path | None, site: str, *,
+    tz: str | None = None, allow_duplicate: bool = False, name: str | None = None,
+    progress: Progress | None = None, **options: Any,
+) -> ImportResult:
+    """Import a fingerprint-table format (dungeon-csv, ms-trace, uji, uji-longterm) into ``site``."""
+    site_path(data_dir, site)  # validates the name before any work
+    get_reader(fmt)  # unknown format -> UnknownFormatError
+    if fmt not in IMPORTABLE:
+        hint = " (use `dungeon ingest --wifi ... --multiscan ...`)" if fmt in ("wifi-csv", "multiscan") else ""
+        raise ConfigError(
+            f"format {fmt!r} holds no fingerprints{hint}: `dungeon import` takes {', '.join(IMPORTABLE)}",
+            field="format",
+        )
+    p = Path(path)
+    if not p.exists():
+        raise InputError("no such file or folder", path=p)
+    reader = get_reader(fmt)
+    read_opts: dict[str, Any] = {}
+    if tz:
+        read_opts["tz"] = tz
+    if fmt == "ms-trace" and progress is not None:
+        read_opts["progress"] = lambda i, n: progress("reading traces", i, n)
+    obj = reader.read(p, **read_opts)
+    table: FingerprintTable = obj.to_fingerprints(**options)
+    if len(table) == 0:
+        raise InputError("no fingerprints in the input (nothing to import)", path=p)
+    # split into surveys: one per trace (ms-trace) / dataset (uji-longterm) / file
+    groups: list[tuple[str, list[Path], np.ndarray, dict]] = []
+    sid = table.survey_ids if table.survey_ids is not None else np.zeros(len(table), np.int64)
+    if fmt == "ms-trace":
+        traces = obj.traces
+        for k in np.unique(sid):
+            tr = traces[int(k)]
+            groups.append((tr.name, [tr.path], np.flatnonzero(sid == k),
+                           {"header": {kk: v for kk, v in tr.header.items() if kk in ("SiteID", "FloorName", "Brand", "Model", "AndroidName")}}))
+    elif len(np.unique(sid)) > 1:
+        for i, k in enumerate(np.unique(sid)):
+            groups.append((f"{name or p.stem}:{int(k)}", [p] if i == 0 else [], np.flatnonzero(sid == k), {"group": int(k)}))
+    else:
+        groups.append((name or p.stem, [p], np.arange(len(table)), {}))
+    freqs = getattr(obj, "freqs", None) if fmt == "ms-trace" else None
+    tzname = getattr(obj, "tz", None) or tz
+    with open_site_for_write(data_dir, site) as store:
+        with store.transaction():
+            first = store.current_version() is None and not store.surveys()
+            survey_ids: list[int] = []
+            new_ids: list[np.ndarray] = []
+            for i, (gname, sources, rows, meta) in enumerate(groups):
+                sub = table.subset(rows)
+                t = sub.times[np.isfinite(sub.times)]
+                s = store.add_survey(
+                    gname, fmt, sources, device=(sub.devices[0] if sub.devices else ""),
+                    start_utc=float(t.min()) if t.size else None, end_utc=float(t.max()) if t.size else None,
+                    timezone=tzname, frame="site", meta={"source": str(p.resolve()), **meta},
+                    allow_duplicate=allow_duplicate,
+                )
+                new_ids.append(store.add_fingerprints(s, sub, freqs=freqs))
+                survey_ids.append(s)
+                if progress is not None:
+                    progress("storing", i + 1, len(groups))
+            ids = np.concatenate(new_ids)
+            note = f"import {fmt} {p.name}"
+            version = store.publish(ids, note) if first else _publish_after(store, survey_ids, ids, note)
+    return ImportResult(site, survey_ids, len(table), len(table.bssids), version, "site",
+                        {"format": fmt, "meta": {k: v for k, v in table.meta.items() if k in ("dropped", "fresh_within_s")}})
+
+
+@dataclass
+class IngestPlan:
+    """A validated survey ready to store (what `dungeon ingest` prints before writing)."""
+
+    survey: Survey
+    wifi_path: Path
+    multiscan_path: Path
+    recording_id: str
+    device: str
+    tz: str
+    depth_frames: dict
+
+
+def prepare_survey(
+    wifi: str | Path, multiscan: str | Path, *, tz: str, options: SurveyOptions | None = None,
+    check_depth: bool = True, progress: Progress | None = None,
+) -> IngestPlan:
+    """Read both recordings, check them, and pair scans with positions (nothing written)."""
+    cap = get_reader("wifi-csv").read(Path(wifi), tz=tz)
+    rec = get_reader("multiscan").read(Path(multiscan))
+    if rec.clock_info.get("method") == "unanchored":
+        raise InputError("camera records have no timestamp_unix and the folder name is not a recording id: "
+                         "cannot put the camera on UTC", path=rec.jsonl_path, field="timestamp_unix")
+    frames: dict = {}
+    if check_depth and rec.depth_path is not None:
+        cb = (lambda what, n: progress(f"checking {what} stream", n, len(rec))) if progress else None
+        frames = rec.count_frames(cb)
+    survey = assemble(cap, rec, options)
+    if survey.stats["paired"] == 0:
+        raise InputError(
+            f"no scan got a position ({survey.stats['outside_trajectory']} outside the camera time range, "
+            f"{survey.stats['refused_gap']} across gaps > {survey.stats['max_gap_s']} s)",
+            path=Path(wifi),
+        )
+    return IngestPlan(survey, Path(wifi), Path(multiscan), rec.id, rec.device, tz, frames)
+
+
+def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, allow_duplicate: bool = False,
+                 name: str | None = None) -> ImportResult:
+    """Write a prepared survey: the site's first defines the frame and is published; later ones wait for alignment."""
+    s = plan.survey
+    with open_site_for_write(data_dir, site) as store:
+        with store.transaction():
+            first = not store.surveys()
+            frame = "site" if first else "own"
+            sid = store.add_survey(
+                name or plan.recording_id, "multiscan+wifi-csv", [plan.multiscan_path, plan.wifi_path],
+                device=plan.device, start_utc=s.start_utc, end_utc=s.end_utc, timezone=plan.tz,
+                clock_offset_s=s.clock.offset_s, frame=frame,
+                meta={
+                    "multiscan": str(plan.multiscan_path.resolve()), "wifi": str(plan.wifi_path.resolve()),
+                    "recording_id": plan.recording_id, "clock": s.clock.as_dict(), "pairing": s.stats,
+                    "exact_second_join": s.baseline, "depth_frames": plan.depth_frames,
+                    "times": "camera clock (UTC s)", "positions": "raw ARKit poses, axes turned z up",
+                },
+                allow_duplicate=allow_duplicate,
+            )
+            ids = store.add_fingerprints(sid, s.table, pair_errors=s.pair_errors_s, freqs=s.freqs)
+            version = store.publish(ids, f"ingest {plan.recording_id}") if first else None
+    return ImportResult(site, [sid], len(s.table), len(s.table.bssids), version, frame,
+                        {"clock": s.clock.as_dict(), "pairing": s.stats, "exact_second_join": s.baseline})
+
+
+def site_info(data_dir: str | Path | None, site: str, *, version: int | None = None, top_aps: int | None = None) -> dict:
+    """Summary of a site: surveys, versions, fingerprints, access points, extent, per-AP coverage."""
+    with SiteStore.open(data_dir, site, readonly=True) as store:
+        v = store._resolve_version(version)
+        table = store.load_table(v)
+        surveys = store.surveys()
+        versions = store.versions()
+        aps = _ap_coverage(store, v)
+        total_fp = store.conn.execute("SELECT COUNT(*) FROM fingerprints").fetchone()[0]
+        total_ap = store.conn.execute("SELECT COUNT(*) FROM access_points").fetchone()[0]
+    n = len(table)
+    extent = None
+    if n:
+        lo, hi = table.positions.min(0), table.positions.max(0)
+        extent = {"min": lo.tolist(), "max": hi.tolist(), "size": (hi - lo).tolist()}
+    heard = (~np.isnan(table.rssi)).sum(1) if n else np.zeros(0)
+    return {
+        "site": site,
+        "version": v,
+        "fingerprints": n,
+        "access_points": len(table.bssids),
+        "stored_fingerprints": int(total_fp),
+        "stored_access_points": int(total_ap),
+        "readings": int(heard.sum()),
+        "aps_per_fingerprint_median": float(np.median(heard)) if n else None,
+        "fingerprints_without_readings": int((heard == 0).sum()),
+        "extent": extent,
+        "floors": sorted({int(f) for f in table.floors}) if n else [],
+        "surveys": [
+            {k: s[k] for k in ("id", "name", "format", "device", "start_utc", "end_utc", "timezone",
+                               "clock_offset_s", "frame", "fingerprints")}
+            | {"sources": len(s["sources"]), "in_version": int(np.isin(table.survey_ids, [s["id"]]).sum()) if n else 0}
+            for s in surveys
+        ],
+        "versions": [{k: x[k] for k in ("id", "parent_id", "created_at", "note", "fingerprints", "current")} for x in versions],
+        "ap_coverage": aps[:top_aps] if top_aps else aps,
+    }
+
+
+def _ap_coverage(store: SiteStore, version: int | None) -> list[dict]:
+    """Per AP in ``version``: fingerprints hearing it (count and fraction), RSSI range and mean."""
+    if version is None:
+        return []
+    n = store.conn.execute("SELECT COUNT(*) FROM version_members WHERE version_id = ?", (version,)).fetchone()[0]
+    rows = store.conn.execute(
+        "SELECT a.bssid, a.ssid, a.freq, COUNT(*) AS fingerprints, MIN(r.rssi) AS rssi_min, MAX(r.rssi) AS rssi_max,"
+        " AVG(r.rssi) AS rssi_mean FROM version_members m JOIN readings r ON r.fingerprint_id = m.fingerprint_id"
+        " JOIN access_points a ON a.id = r.ap_id WHERE m.version_id = ? GROUP BY a.id ORDER BY fingerprints DESC, a.bssid",
+        (version,),
+    ).fetchall()
+    return [dict(r) | {"coverage": r["fingerprints"] / n if n else math.nan} for r in rows]
+
+
+def known_formats() -> list[str]:
+    """Every registered format name."""
+    return sorted(FORMATS)
