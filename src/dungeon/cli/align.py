@@ -1,9 +1,65 @@
-"""CLI commands: align (placeholder until its issue lands)."""
+"""CLI command: align (a later survey registered into the site frame, then merged and published)."""
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+from typing import Optional
+
 import typer
+from rich.table import Table
+
+from dungeon.cli.common import DataDirOpt, JsonOpt, SiteOpt, console, out, print_json
+from dungeon.errors import ConfigError
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
+
+    @app.command("align")
+    def align(
+        site: str = SiteOpt,
+        survey: int = typer.Option(..., "--survey", help="Id of the survey to align (see `dungeon info`)."),
+        data_dir: Optional[Path] = DataDirOpt,
+        builder: str = typer.Option(
+            "quick", "--cloud",
+            help="How to build a missing survey cloud: 'quick' (recorded poses) or 'map' (drift-corrected `dungeon map`)."),
+        voxel: float = typer.Option(0.1, "--voxel", help="ICP voxel in metres (FGR uses 5x, the search grid 2x)."),
+        min_fitness: float = typer.Option(0.5, "--min-fitness", help="Refuse below this ICP fitness (0-1)."),
+        max_rmse: float = typer.Option(0.15, "--max-rmse", help="Refuse above this inlier RMSE (m)."),
+        wifi: bool = typer.Option(True, "--wifi/--no-wifi", help="Use the WiFi field to choose between mirror images."),
+        publish: bool = typer.Option(True, "--publish/--no-publish", help="Merge and publish after aligning."),
+        json_out: bool = JsonOpt,
+    ) -> None:
+        """Register a later survey's cloud onto the site's and express its fingerprints in the site frame."""
+        from dungeon.fingerprints.store import SiteStore
+        from dungeon.mapping.align import AlignParams, align_survey
+
+        if voxel <= 0 or not (0 < min_fitness <= 1) or max_rmse <= 0:
+            raise ConfigError("--voxel and --max-rmse must be > 0 and --min-fitness in (0, 1]", field="voxel")
+        params = AlignParams(voxel=voxel, coarse_voxel=2.5 * voxel, fgr_voxel=5 * voxel, grid=2 * voxel,
+                             eval_dist=2.5 * voxel, min_fitness=min_fitness, max_rmse=max_rmse)
+        t0 = time.perf_counter()
+        with SiteStore.open(data_dir, site) as store:
+            with console.status("aligning") as status:
+                res = align_survey(
+                    store, survey, params=params, builder=builder, use_wifi=wifi, publish=publish,
+                    progress=lambda msg: status.update(f"aligning: {msg}"),
+                )
+        res["seconds"] = time.perf_counter() - t0
+        if json_out:
+            print_json(res)
+            return
+        t = Table(title=f"survey {survey} aligned into site {site!r} (reference survey {res['reference_survey']})")
+        t.add_column("")
+        t.add_column("value", justify="right")
+        t.add_row("yaw (deg)", f"{res['yaw_deg']:.2f}")
+        t.add_row("translation (m)", ", ".join(f"{v:.2f}" for v in res["translation"]))
+        t.add_row("ICP fitness", f"{res['fitness']:.3f}")
+        t.add_row("inlier RMSE (m)", f"{res['rmse']:.3f}")
+        t.add_row("decided by", res["decided_by"])
+        t.add_row("WiFi residual (m, median)", "-" if res["wifi_residual_m"] is None else f"{res['wifi_residual_m']:.2f}")
+        t.add_row("fingerprints moved", str(res["fingerprints_moved"]))
+        t.add_row("published version", "-" if res["version"] is None else str(res["version"]))
+        t.add_row("seconds", f"{res['seconds']:.1f}")
+        out.print(t)

@@ -33,6 +33,13 @@ def _run_folder(base: Path) -> Path:
     return d
 
 
+def d_config(cfg: object) -> dict:
+    """A dataclass config as a JSON-ready dict."""
+    from dataclasses import asdict
+
+    return asdict(cfg)
+
+
 def _fmt(v: object, nd: int = 2) -> str:
     if v is None:
         return "-"
@@ -97,15 +104,21 @@ def ageing(
     radius: float = typer.Option(1.0, "--radius", help="Merge: a new fingerprint supersedes older ones within this (m)."),
     keep_old: bool = typer.Option(False, "--keep-old", help="Merge: add re-collected fingerprints without superseding."),
     cell: float = typer.Option(2.0, "--cell", help="Area size (m) used to choose what to re-collect."),
+    correct: bool = typer.Option(True, "--correct/--no-correct", help="Apply the per-AP shifts the re-collection reveals to the kept old fingerprints."),
+    k: int = typer.Option(9, "--k", help="Neighbours of the k-NN (protocol: 9)."),
+    fill: float = typer.Option(-105.0, "--fill", help="dBm for a missing reading (protocol: -105)."),
     as_json: bool = JsonOpt,
 ) -> None:
-    """Fixed vs refreshed vs same-month map error, month by month (UJI long-term protocol)."""
+    """Fixed vs refreshed vs same-month map error, month by month (UJI long-term protocol).
+
+    DATA may also be a folder written by `dungeon simulate` (simulate_scenario): periods are days.
+    """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from dungeon.fingerprints.merge import MergePolicy
     from dungeon.freshness.ageing import AgeingConfig, ageing_study, plot_ageing
 
-    cfg = AgeingConfig(budget=budget, cell_m=cell, policy=MergePolicy(
+    cfg = AgeingConfig(budget=budget, cell_m=cell, correct=correct, k=k, fill=fill, policy=MergePolicy(
         radius_m=radius, min_age_gap_s=1e15 if keep_old else 86400.0, max_radius_m=max(10.0, radius))).validate()
     with Progress(TextColumn("ageing study"), BarColumn(), MofNCompleteColumn(), console=console,
                   transient=True) as bar:
@@ -113,6 +126,7 @@ def ageing(
         res = ageing_study(data, cfg, progress=lambda i, n: bar.update(task, completed=i, total=n))
     folder = report if report is not None else _run_folder(Path("dungeon-reports") / "ageing")
     folder.mkdir(parents=True, exist_ok=True)
+    (folder / "config.json").write_text(json.dumps({"data": str(data), "config": d_config(cfg)}, indent=2))
     d = res.to_dict()
     plot = plot_ageing(res, folder / "ageing.png")
     (folder / "ageing.json").write_text(json.dumps(d, indent=2))
@@ -125,7 +139,7 @@ def ageing(
         print_json(d)
         return
     t = Table(title=f"Ageing ({res.source}): 75th percentile 2-D error (m)")
-    for c in ("month", "fixed", "refreshed", "same month", "re-collected", "floor hit (fixed)"):
+    for c in (res.unit, "fixed", "refreshed", "same month", "re-collected", "floor hit (fixed)"):
         t.add_column(c, justify="right")
     for m in res.months:
         t.add_row(str(m.month), f"{m.fixed_p75:.2f}", f"{m.refreshed_p75:.2f}", f"{m.same_month_p75:.2f}",

@@ -1,9 +1,132 @@
-"""CLI commands: simulate (placeholder until its issue lands)."""
+"""CLI commands: simulate (a multi-day synthetic scenario in both apps' formats) and demo."""
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+from typing import Optional
+
 import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from dungeon.cli.common import JsonOpt, console, out, print_json
+from dungeon.errors import ConfigError
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        console=console, transient=True,
+    )
+
+
+class _Bars:
+    """Library progress callbacks (what, done, total) -> Rich tasks (done counts increments)."""
+
+    def __init__(self, progress: Progress) -> None:
+        self.p = progress
+        self.tasks: dict[str, int] = {}
+
+    def __call__(self, what: str, done: int, total: int) -> None:
+        if what not in self.tasks:
+            self.tasks[what] = self.p.add_task(what, total=total)
+        else:
+            self.p.advance(self.tasks[what], done)
+
+
+def parse_days(text: str) -> list[int]:
+    """'0,1,2,10' -> [0, 1, 2, 10] (ConfigError on anything else)."""
+    try:
+        days = sorted({int(x) for x in text.split(",") if x.strip()})
+    except ValueError as exc:
+        raise ConfigError(f"--days must be comma-separated whole days like 0,1,2,10, got {text!r}", field="days") from exc
+    if not days or days[0] < 0:
+        raise ConfigError(f"--days must be non-negative whole days, got {text!r}", field="days")
+    return days
 
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
+
+    @app.command("simulate")
+    def simulate(
+        out_dir: Optional[Path] = typer.Option(None, "--out", help="Folder to write dayNN/ folders into."),
+        seed: int = typer.Option(7, "--seed", help="Random seed (same seed, same files)."),
+        days: str = typer.Option("0,1,2,10", "--days", help="Days to simulate; day 0 is the survey."),
+        minutes: float = typer.Option(5.0, "--minutes", help="Length of the day-0 survey walk (minutes)."),
+        test_minutes: Optional[float] = typer.Option(None, "--test-minutes", help="Length of later test walks (default: --minutes)."),
+        width: float = typer.Option(60.0, "--width", help="Building footprint along x (m, <= 100)."),
+        depth: float = typer.Option(40.0, "--depth", help="Building footprint along y (m, <= 120)."),
+        floors: int = typer.Option(1, "--floors", help="Number of floors (the walks stay on floor 0)."),
+        symmetric: bool = typer.Option(False, "--symmetric", help="A perfectly symmetric building (hard for alignment)."),
+        fps: float = typer.Option(10.0, "--fps", help="Camera records per second (the real app: 60)."),
+        tz: str = typer.Option("America/New_York", "--tz", help="Time zone of the phone's write_time."),
+        realism: bool = typer.Option(False, "--realism", help="Print simulated vs real statistics instead (no files)."),
+        json_out: bool = JsonOpt,
+    ) -> None:
+        """Write a synthetic multi-day scenario: WiFi CSV + MultiScan folder + truth/ per day."""
+        if realism:
+            _realism(seed, json_out)
+            return
+        if out_dir is None:
+            raise ConfigError("--out is required (or use --realism)", field="out")
+        from dungeon.simulate.scenario import simulate_scenario
+
+        day_list = parse_days(days)
+        t0 = time.perf_counter()
+        with _progress() as p:
+            sc = simulate_scenario(
+                out_dir, seed=seed, days=day_list, minutes=minutes, test_minutes=test_minutes,
+                building={"width": width, "depth": depth, "floors": floors, "symmetric": symmetric},
+                walk={"fps": fps}, tz=tz, progress=_Bars(p),
+            )
+        secs = time.perf_counter() - t0
+        rows = [
+            {"day": d.day, "folder": str(d.folder), "wifi_csv": d.wifi_csv.name, "recording": d.recording.name,
+             "frames": d.frames, "scans": d.scans}
+            for d in sc.days
+        ]
+        if json_out:
+            print_json({"out": str(out_dir), "seed": seed, "seconds": secs, "days": rows})
+            return
+        t = Table(title=f"simulated scenario in {out_dir} (seed {seed}, {secs:.0f} s)")
+        for c in ("day", "frames", "scans", "WiFi CSV", "MultiScan recording"):
+            t.add_column(c, justify="right" if c in ("day", "frames", "scans") else "left")
+        for r in rows:
+            t.add_row(str(r["day"]), str(r["frames"]), str(r["scans"]), r["wifi_csv"], r["recording"])
+        out.print(t)
+
+    @app.command("demo")
+    def demo(
+        out_dir: Optional[Path] = typer.Option(None, "--out", help="Work folder (default: a fresh temporary folder)."),
+        seed: int = typer.Option(7, "--seed", help="Random seed of the scenario."),
+        days: str = typer.Option("0,1,2,10", "--days", help="Days: 0 is the survey, later days are evaluated."),
+        minutes: float = typer.Option(4.0, "--minutes", help="Survey length (minutes)."),
+        test_minutes: float = typer.Option(2.0, "--test-minutes", help="Test walk length (minutes)."),
+        json_out: bool = JsonOpt,
+    ) -> None:
+        """Simulate a scenario, ingest day 0 into a site, localize every later day, print Table 1."""
+        from dungeon.simulate.demo import run_demo
+
+        res = run_demo(out_dir, seed=seed, days=parse_days(days), minutes=minutes, test_minutes=test_minutes,
+                       console=console, quiet=json_out)
+        if json_out:
+            print_json(res)
+            return
+        from dungeon.simulate.demo import print_result
+
+        print_result(res, out)
+
+
+def _realism(seed: int, json_out: bool) -> None:
+    from dungeon.config import shared_data_dir
+    from dungeon.simulate.realism import compare, realism_table
+
+    with console.status("simulating a 30-minute survey and test walks (WiFi only)..."):
+        res = compare(shared_data_dir(), seed=seed)
+    if json_out:
+        print_json(res)
+        return
+    for t in realism_table(res):
+        out.print(t)

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
 
 from dungeon.types import FingerprintTable
+
+if TYPE_CHECKING:
+    from dungeon.recordings.multiscan import MultiScanRecording
+    from dungeon.recordings.wifi_csv import WifiCapture
+    from dungeon.survey.assemble import Survey
 
 
 def dense_table(
@@ -43,7 +48,7 @@ def dense_table(
     )
 
 
-def build_from_recordings(wifi, recording, **options) -> "object":
+def build_from_recordings(wifi: "WifiCapture", recording: "MultiScanRecording", **options: object) -> "Survey":
     """Assemble a survey (see :func:`dungeon.survey.assemble.assemble`) from parsed recordings."""
     from dungeon.survey.assemble import SurveyOptions, assemble
 

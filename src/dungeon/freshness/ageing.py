@@ -41,6 +41,10 @@ class AgeingConfig:
     k: int = 9
     fill: float = -105.0
     cell_m: float = 2.0
+    #: also correct the kept old fingerprints with the per-AP changes the re-collection reveals
+    #: (median shift of co-located pairs added; disappeared APs removed): see ``correct_old``
+    correct: bool = True
+    min_correction_db: float = 2.0
     policy: MergePolicy = field(default_factory=lambda: MergePolicy(radius_m=1.0, min_age_gap_s=86400.0))
 
     def validate(self) -> "AgeingConfig":
@@ -84,11 +88,13 @@ class AgeingResult:
     months: list[MonthResult]
     config: AgeingConfig
     source: str = ""
+    unit: str = "month"  # what a period is: 'month' (UJI) or 'day' (simulated scenarios)
 
     def to_dict(self) -> dict:
         """The acceptance JSON: ``{"months": [...], ...}``."""
         return {
             "months": [asdict(m) for m in self.months],
+            "unit": self.unit,
             "config": asdict(self.config),
             "source": self.source,
             "total_recollected": int(sum(m.recollected for m in self.months)),
@@ -170,6 +176,32 @@ def choose_refresh(
     return np.asarray(sorted(chosen), dtype=np.int64)
 
 
+def correct_old(old: FingerprintTable, fresh: FingerprintTable, min_db: float = 2.0,
+                params: ChangeParams | None = None) -> FingerprintTable:
+    """``old`` with each AP's change (seen by ``fresh``, co-located pairs) applied everywhere.
+
+    An AP's median shift is added to all old readings of it when at least ``min_db`` in size with
+    enough pairs (transmit power changes act on the whole field); an AP that disappeared is
+    removed from the old fingerprints. Moved APs are left alone (no single offset fits).
+    """
+    from dungeon.freshness.changes import ap_changes
+
+    changes, _ = ap_changes(old, fresh, params)
+    rssi = old.rssi.copy()
+    col = {b: j for j, b in enumerate(old.bssids)}
+    for a in changes:
+        j = col.get(a.bssid)
+        if j is None:
+            continue
+        if a.status == "disappeared":
+            rssi[:, j] = np.nan
+        elif a.status in ("shifted", "stable") and a.shift_db is not None and abs(a.shift_db) >= min_db:
+            rssi[:, j] = np.clip(rssi[:, j] + a.shift_db, -120.0, 0.0)
+    out = old.subset(np.arange(len(old)))
+    out.rssi = rssi
+    return out
+
+
 def _p75(e: np.ndarray) -> float:
     return round(float(np.percentile(e, 75)), 4)
 
@@ -179,32 +211,36 @@ def _evaluate(db: FingerprintTable, test: FingerprintTable, config: AgeingConfig
     return errors_2d(located, test), float((located.floors == test.floors).mean())
 
 
-def ageing_study(
-    root: str | Path,
+def run_ageing(
+    periods: dict[int, tuple[FingerprintTable, FingerprintTable]],
     config: AgeingConfig | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> AgeingResult:
-    """Run the study on every month folder under ``root`` (UJI long-term layout)."""
-    from dungeon.recordings.base import get_reader
+) -> list[MonthResult]:
+    """The study over ``{period: (training table, test table)}`` (same AP columns, periods ascending).
 
+    The first period's training table is the fixed map. Period numbers go in ``month``.
+    """
     config = (config or AgeingConfig()).validate()
-    db_root, folders = month_folders(root)
-    months = [int(d.name) for d in folders]
-    data = get_reader("uji-longterm").read(db_root, months=months)
-    train = {m: _with_ids(data.train(m, numbers=[1]), m) for m in months}
-    test = {m: data.test(m, numbers=list(TEST_SETS)) for m in months}
-    first = months[0]
+    keys = sorted(periods)
+    if not keys:
+        raise InputError("no periods to study")
+    train = {m: _with_ids(periods[m][0], m) for m in keys}
+    test = {m: periods[m][1] for m in keys}
+    first = keys[0]
     fixed = train[first]
     refreshed = fixed
     out: list[MonthResult] = []
-    for n, m in enumerate(months):
+    for n, m in enumerate(keys):
         chosen = np.zeros(0, dtype=np.int64)
         if m != first:
-            prev = months[n - 1]
+            prev = keys[n - 1]
             chosen = choose_refresh(refreshed, test[prev], train[m], config.budget, config)
             if len(chosen):
-                plan = plan_merge(refreshed, train[m].subset(chosen), config.policy)
-                pool = _concat(refreshed, train[m].subset(chosen))
+                fresh = train[m].subset(chosen)
+                if config.correct:
+                    refreshed = correct_old(refreshed, fresh, config.min_correction_db)
+                plan = plan_merge(refreshed, fresh, config.policy)
+                pool = _concat(refreshed, fresh)
                 refreshed = pool.subset(np.isin(pool.ids, plan["members"]))
         e_fixed, fh_fixed = _evaluate(fixed, test[m], config)
         e_ref, fh_ref = _evaluate(refreshed, test[m], config)
@@ -220,8 +256,34 @@ def ageing_study(
             refreshed_from_month={str(int(s)): int(c) for s, c in zip(src, cnt)}, test_scans=int(len(test[m])),
         ))
         if progress:
-            progress(n + 1, len(months))
-    return AgeingResult(out, config, source=str(db_root))
+            progress(n + 1, len(keys))
+    return out
+
+
+def uji_periods(root: str | Path) -> tuple[Path, dict[int, tuple[FingerprintTable, FingerprintTable]]]:
+    """Month -> (trn01, tst01..05) of the UJI long-term dataset under ``root`` (files checked first)."""
+    from dungeon.recordings.base import get_reader
+
+    db_root, folders = month_folders(root)
+    months = [int(d.name) for d in folders]
+    data = get_reader("uji-longterm").read(db_root, months=months)
+    return db_root, {m: (data.train(m, numbers=[1]), data.test(m, numbers=list(TEST_SETS))) for m in months}
+
+
+def ageing_study(
+    root: str | Path,
+    config: AgeingConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> AgeingResult:
+    """Run the study on every month folder under ``root`` (UJI long-term layout) or a simulated scenario."""
+    config = (config or AgeingConfig()).validate()
+    from dungeon.freshness.simulated import is_scenario, scenario_periods
+
+    if is_scenario(root):
+        periods = scenario_periods(root)
+        return AgeingResult(run_ageing(periods, config, progress), config, source=str(root), unit="day")
+    db_root, periods = uji_periods(root)
+    return AgeingResult(run_ageing(periods, config, progress), config, source=str(db_root))
 
 
 def plot_ageing(result: AgeingResult, path: str | Path) -> Path:
@@ -233,17 +295,17 @@ def plot_ageing(result: AgeingResult, path: str | Path) -> Path:
 
     ms = [r.month for r in result.months]
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
-    ax.plot(ms, [r.fixed_p75 for r in result.months], "o-", label="fixed month-01 map")
+    ax.plot(ms, [r.fixed_p75 for r in result.months], "o-", label=f"fixed first-{result.unit} map")
     ax.plot(ms, [r.refreshed_p75 for r in result.months], "s-",
-            label=f"refreshed (≤{result.config.budget:.0%} re-collected a month)")
-    ax.plot(ms, [r.same_month_p75 for r in result.months], "^-", label="full same-month map")
+            label=f"refreshed (≤{result.config.budget:.0%} re-collected a {result.unit})")
+    ax.plot(ms, [r.same_month_p75 for r in result.months], "^-", label=f"full same-{result.unit} map")
     ax.set_ylabel("75th percentile 2-D error (m)")
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title("Fingerprint ageing")
     ax2.bar(ms, [100 * r.refreshed_fraction for r in result.months], color="tab:orange")
     ax2.set_ylabel("re-collected (%)")
-    ax2.set_xlabel("month")
+    ax2.set_xlabel(result.unit)
     ax2.set_xticks(ms)
     fig.tight_layout()
     p = Path(path)

@@ -442,13 +442,13 @@ def paper_localizer(**overrides: Any) -> KNNLocalizer:
 
 
 def best_localizer(**overrides: Any) -> KNNLocalizer:
-    """The recommended configuration (measured on the four benchmark protocols; see README).
+    """The recommended configuration (better than the paper's 1-NN on all four protocols).
 
-    Powed signal representation (beta = e), 5 neighbours weighted by inverse signal distance,
-    database rows that heard nothing dropped, position averaged over the neighbours on the voted
-    building and floor.
+    Exponential signal representation (alpha = 30 dB), 5 neighbours weighted by inverse signal
+    distance, missing = -100 dBm, database rows that heard nothing dropped, position averaged over
+    the neighbours on the voted building and floor.
     """
-    params: dict[str, Any] = dict(k=5, p=2.0, weights="distance", fill=-105.0, transform="powed",
-                                  drop_empty_rows=True, restrict_to_vote=True)
+    params: dict[str, Any] = dict(k=5, p=2.0, weights="distance", fill=-100.0, transform="exponential",
+                                  alpha=30.0, drop_empty_rows=True, restrict_to_vote=True)
     params.update(overrides)
     return KNNLocalizer(**params)

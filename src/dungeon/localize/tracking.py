@@ -4,16 +4,19 @@ Model (per horizontal axis, state ``[x, y, vx, vy]`` in the site frame):
 
 - **Constant velocity** with white-noise acceleration. The acceleration density ``q`` comes from
   the walking speed: a walker changes velocity by about ``walking_speed_mps`` within
-  ``manoeuvre_s`` seconds, so ``q = walking_speed**2 / manoeuvre_s`` (m^2/s^3). The discrete
+  ``manoeuvre_s`` seconds (default 5 s), so ``q = walking_speed**2 / manoeuvre_s`` (m^2/s^3). The discrete
   process noise over ``dt`` is ``q * [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` per axis. The velocity
-  is clamped to ``max_speed_mps`` so a bad run of fixes cannot fling the track.
+  is clamped to ``max_speed_mps`` (2 m/s) so a bad run of fixes cannot fling the track.
+  Defaults chosen on held-out MS Indoor 2020 walks and simulated walks (see the service report).
 - **Measurement noise** from the localizer's ``Estimate.uncertainty_m``: that radius is read as
   the ``uncertainty_quantile`` (default 68 %) circle of a 2-D Gaussian, so the per-axis sigma is
   ``uncertainty_m / sqrt(-2 ln(1 - quantile))``; a missing uncertainty uses
   ``default_uncertainty_m``.
-- **Outliers** are gated by the squared Mahalanobis distance of the innovation against the
-  chi-square quantile ``gate_chi2`` (2 dof; 13.8 = 99.9 %). A rejected fix leaves the state as
-  predicted. After ``max_rejections`` rejections in a row the track is considered lost and is
+- **Outliers** are gated by the squared Mahalanobis distance ``d2`` of the innovation against
+  the chi-square quantile ``gate_chi2`` (2 dof; 13.8 = 99.9 %). A rejected fix leaves the state as
+  predicted. Fixes inside the gate but beyond ``robust_chi2`` (4.6 = 90 %) have their noise scaled
+  by ``d2 / robust_chi2`` (a Huber-like weight): k-NN errors are heavy-tailed, and a confident
+  wrong fix otherwise drags the track (and its velocity) away. After ``max_rejections`` rejections in a row the track is considered lost and is
   reset to the newest fix (the filter, not the world, was wrong).
 - **Gaps**: a scan more than ``max_gap_s`` after the previous one resets the track (a constant
   velocity extrapolated over minutes means nothing).
@@ -41,12 +44,13 @@ class TrackerConfig:
     """Parameters of :class:`Tracker` (defaults for a person walking indoors)."""
 
     walking_speed_mps: float = 1.4
-    manoeuvre_s: float = 2.0
-    max_speed_mps: float = 3.0
+    manoeuvre_s: float = 5.0
+    max_speed_mps: float = 2.0
     uncertainty_quantile: float = 0.68
     default_uncertainty_m: float = 5.0
     min_uncertainty_m: float = 0.5
     gate_chi2: float = 13.8
+    robust_chi2: float = 4.6
     max_rejections: int = 3
     max_gap_s: float = 30.0
     floor_switch_after: int = 2
@@ -60,6 +64,7 @@ class TrackerConfig:
             "default_uncertainty_m": self.default_uncertainty_m > 0,
             "min_uncertainty_m": self.min_uncertainty_m > 0,
             "gate_chi2": self.gate_chi2 > 0,
+            "robust_chi2": self.robust_chi2 >= 0,
             "max_rejections": self.max_rejections >= 1,
             "max_gap_s": self.max_gap_s > 0,
             "floor_switch_after": self.floor_switch_after >= 1,
@@ -157,6 +162,10 @@ class Tracker:
         innov = z - H @ self.x
         S = H @ self.P @ H.T + R
         d2 = float(innov @ np.linalg.solve(S, innov))
+        if d2 > self.config.robust_chi2 and self.config.robust_chi2 > 0:
+            # Huber-like: a fix that is far but inside the gate gets a proportionally larger noise
+            R = R * (d2 / self.config.robust_chi2)
+            S = H @ self.P @ H.T + R
         if d2 > self.config.gate_chi2:
             self.rejections += 1
             if self.rejections >= self.config.max_rejections:

@@ -43,7 +43,7 @@ class AlignParams:
     band: tuple[float, float] = (0.3, 1.8)
     hypotheses: int = 8  # best correlative peaks refined by ICP
     fine_hypotheses: int = 4  # best coarse results refined at the fine voxel
-    max_source_points: int = 30000  # source points used by the fine ICP (half for the coarse one)
+    max_source_points: int = 20000  # source points used by the fine ICP (half for the coarse one)
     eval_dist: float = 0.25  # inlier distance for fitness / RMSE
     min_fitness: float = 0.5
     max_rmse: float = 0.15
@@ -258,15 +258,16 @@ def fgr_hypothesis(src: np.ndarray, tgt: np.ndarray, p: AlignParams) -> Hypothes
 
 
 # -- ICP refinement and scoring -------------------------------------------------------------------
-def refine(h: Hypothesis, s_pcd: Any, t_pcd: Any, voxel: float, eval_dist: float) -> Hypothesis:
-    """Point-to-plane ICP from the hypothesis (shrinking radius), projected to 4-DoF, scored."""
+def refine(h: Hypothesis, s_pcd: Any, t_pcd: Any, voxel: float, eval_dist: float,
+           stages: tuple[float, ...] = (4.0, 2.0), iters: int = 12) -> Hypothesis:
+    """Point-to-plane ICP from the hypothesis (radius ``stages`` x voxel), projected to 4-DoF, scored."""
     o3d = _o3d()
     reg = o3d.pipelines.registration
     m = h.transform
-    for dist, iters in ((4 * voxel, 15), (2 * voxel, 15), (voxel, 10)):
+    for dist in (k * voxel for k in stages):
         r = reg.registration_icp(
             s_pcd, t_pcd, dist, m, reg.TransformationEstimationPointToPlane(),
-            reg.ICPConvergenceCriteria(max_iteration=iters),
+            reg.ICPConvergenceCriteria(max_iteration=iters, relative_fitness=1e-5, relative_rmse=1e-5),
         )
         m = project_to_4dof(np.asarray(r.transformation))
     ev = reg.evaluate_registration(s_pcd, t_pcd, eval_dist, m)
@@ -328,8 +329,10 @@ def align_clouds(
     step("ICP")
     sc, tc = _pcd(src, p.coarse_voxel, max_points=p.max_source_points // 2), _pcd(tgt, p.coarse_voxel)
     coarse = _unique([refine(h, sc, tc, p.coarse_voxel, 2 * p.coarse_voxel) for h in hyps])
+    # only hypotheses that can still compete get the (costly) fine refinement
+    coarse = [h for h in coarse if h.fitness >= 0.7 * coarse[0].fitness][: p.fine_hypotheses]
     s_pcd, t_pcd = _pcd(src, p.voxel, max_points=p.max_source_points), _pcd(tgt, p.voxel)
-    uniq = _unique([refine(h, s_pcd, t_pcd, p.voxel, p.eval_dist) for h in coarse[: p.fine_hypotheses]])
+    uniq = _unique([refine(h, s_pcd, t_pcd, p.voxel, p.eval_dist, stages=(2.0, 1.0)) for h in coarse])
     best = uniq[0]
     competing = [h for h in uniq if h.fitness >= p.ambiguity_ratio * best.fitness]
     decided_by = "geometry"
@@ -389,3 +392,66 @@ def _finite(pts: np.ndarray, name: str) -> np.ndarray:
     if len(p) < 100:
         raise AlignmentError(f"{name} cloud has only {len(p)} points: nothing to align", field=name)
     return p
+
+
+# -- the site store ----------------------------------------------------------------------------------
+def align_survey(
+    store: Any,
+    survey_id: int,
+    *,
+    params: AlignParams | None = None,
+    builder: str = "quick",
+    use_wifi: bool = True,
+    publish: bool = True,
+    progress: Any = None,
+) -> dict:
+    """Align a survey (frame 'own') into the site frame, move its fingerprints, merge and publish.
+
+    Nothing is written when the alignment is refused (:class:`AlignmentError`) or ambiguous.
+    Returns a summary: transform, fitness, RMSE, yaw, who decided, the version published.
+    """
+    from dungeon.errors import ConflictError
+    from dungeon.mapping import siteclouds as sc
+
+    step = progress or (lambda msg: None)
+    survey = store.survey(int(survey_id))
+    if survey["frame"] == "site":
+        raise ConflictError(
+            f"survey {survey_id} is already in the site frame (transform {'set' if survey['transform'] else 'identity'});"
+            " nothing to align", field="survey")
+    ref = sc.reference_survey(store)
+    step("survey cloud")
+    src = sc.survey_cloud(store, int(survey_id), builder=builder, progress=step)
+    step("site cloud")
+    tgt = sc.site_cloud(store, builder=builder, progress=step)
+    survey_fps = store.load_table(survey_id=int(survey_id)) if use_wifi else None
+    site_fps = store.load_table() if use_wifi else None
+    result = align_clouds(src, tgt, params=params, survey_fps=survey_fps, site_fps=site_fps, progress=step)
+    t = result.transform
+    own = store.load_table(survey_id=int(survey_id))
+    version = None
+    with store.transaction():
+        meta = dict(survey.get("meta") or {})
+        meta["alignment"] = {**result.as_dict(), "reference_survey": int(ref["id"]), "builder": builder}
+        store.update_survey(int(survey_id), frame="site", transform=t, meta=meta)
+        if len(own):
+            store.set_fingerprint_positions(own.ids, apply(t, own.positions))
+        if publish and len(own):
+            version = _merge_or_publish(store, int(survey_id), own.ids)
+    return {
+        "survey": int(survey_id), "reference_survey": int(ref["id"]), "transform": t.tolist(),
+        "yaw_deg": result.yaw_deg, "translation": t[:3, 3].tolist(), "fitness": result.fitness,
+        "rmse": result.rmse, "decided_by": result.decided_by, "wifi_residual_m": result.wifi_residual_m,
+        "hypotheses": len(result.hypotheses), "fingerprints_moved": int(len(own)), "version": version,
+    }
+
+
+def _merge_or_publish(store: Any, survey_id: int, ids: np.ndarray) -> int:
+    try:
+        from dungeon.fingerprints.merge import merge_survey
+    except ImportError:
+        merge_survey = None
+    if merge_survey is not None:
+        return int(merge_survey(store, survey_id))
+    members = np.union1d(store.members(), ids)
+    return int(store.publish(members, note=f"survey {survey_id} aligned", meta={"survey": survey_id}))

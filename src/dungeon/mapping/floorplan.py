@@ -224,11 +224,25 @@ def segment_distance(xy: np.ndarray, segs: np.ndarray) -> np.ndarray:
     return best
 
 
-def floorplan_agreement(plan: FloorPlan, walls: np.ndarray, tolerance_m: float = 0.15) -> dict[str, float]:
-    """IoU of the plan with the true walls (both dilated by ``tolerance_m``) and distance figures."""
+def floorplan_agreement(
+    plan: FloorPlan, walls: np.ndarray, tolerance_m: float = 0.15,
+    observed_xy: np.ndarray | None = None, seen_within_m: float = 4.0,
+) -> dict[str, float]:
+    """IoU of the plan with the true walls (both dilated by ``tolerance_m``) and distance figures.
+
+    With ``observed_xy`` (e.g. the true camera track) only true walls within ``seen_within_m`` of
+    it count (a walk that never passed a wall cannot map it).
+    """
     from scipy import ndimage
 
     truth = rasterize_walls(walls, plan, thickness_m=0.0)
+    if observed_xy is not None:
+        seen = np.zeros(plan.shape, bool)
+        cr = np.floor(plan.to_pixel(np.asarray(observed_xy, float)[:, :2])).astype(np.int64)
+        ok = (cr[:, 0] >= 0) & (cr[:, 0] < plan.shape[1]) & (cr[:, 1] >= 0) & (cr[:, 1] < plan.shape[0])
+        seen[cr[ok, 1], cr[ok, 0]] = True
+        if seen.any():
+            truth &= ndimage.distance_transform_edt(~seen) <= seen_within_m * plan.px_per_m
     r = max(0, int(round(tolerance_m * plan.px_per_m)))
     st = ndimage.generate_binary_structure(2, 1)
     occ_d = ndimage.binary_dilation(plan.occupancy, st, iterations=r) if r else plan.occupancy

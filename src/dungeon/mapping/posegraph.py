@@ -34,11 +34,13 @@ class GraphConfig:
     search_cell_m: float = 0.15
     reg_voxel_m: float = 0.1
     icp_distances_m: tuple[float, ...] = (0.4, 0.15)
+    hypotheses: int = 4
+    ambiguity_ratio: float = 0.9
     min_fitness: float = 0.25
     max_rmse_m: float = 0.08
     point_sigma_m: float = 0.05
     effective_points: int = 300
-    weak_ratio: float = 0.02
+    weak_ratio: float = 0.06
     drift_fraction: float = 0.02
     drift_yaw_deg_per_min: float = 1.5
     drift_tilt_deg: float = 0.2
@@ -113,19 +115,20 @@ def _wall_xz(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
 
 
 def correlative_search(src_pts: np.ndarray, src_nrm: np.ndarray, tgt_pts: np.ndarray,
-                       tgt_nrm: np.ndarray, pivot: np.ndarray, cfg: GraphConfig) -> tuple[np.ndarray, float, float, float]:
-    """Best (yaw about ``pivot``, x, z shift) of source wall points over the target's.
+                       tgt_nrm: np.ndarray, pivot: np.ndarray, cfg: GraphConfig,
+                       top: int = 1) -> list[tuple[np.ndarray, float, float, float]]:
+    """The best ``top`` distinct (yaw about ``pivot``, x, z shift) of source wall points over the target's.
 
-    Inputs are in the target frame (source already moved by the prior). Returns the 4x4 correction
-    (applied on the left), the shift length, the yaw in degrees, and the peak's score ratio to a
-    zero-shift score (diagnostic).
+    Inputs are in the target frame (source already moved by the prior). Each hypothesis is
+    (4x4 correction applied on the left, score, shift length m, yaw deg), best first; peaks
+    closer than 0.75 m and 3 degrees to a better one are suppressed. Empty without walls.
     """
     from scipy import ndimage, signal
 
     s2 = _wall_xz(src_pts, src_nrm)
     t2 = _wall_xz(tgt_pts, tgt_nrm)
     if len(s2) < 20 or len(t2) < 20:
-        return np.eye(4), 0.0, 0.0, 0.0
+        return [(np.eye(4), 0.0, 0.0, 0.0)]
     cell = cfg.search_cell_m
     pad = cfg.search_m + 1.0
     lo = t2.min(0) - pad
@@ -139,12 +142,11 @@ def correlative_search(src_pts: np.ndarray, src_nrm: np.ndarray, tgt_pts: np.nda
     p = int(round(cfg.search_m / cell))
     n_yaw = int(round(cfg.search_yaw_deg / cfg.search_yaw_step_deg))
     piv = np.asarray(pivot)[[0, 2]]
-    best = (-1.0, 0.0, 0, 0)
-    zero_score = None
     yy, xx = np.mgrid[-p:p + 1, -p:p + 1]
     prior = 1.0 - 0.05 * (xx ** 2 + yy ** 2) / max(p * p, 1)
-    for k in range(-n_yaw, n_yaw + 1):
-        a = np.radians(k * cfg.search_yaw_step_deg)
+    yaws = np.radians(np.arange(-n_yaw, n_yaw + 1) * cfg.search_yaw_step_deg)
+    vol = np.zeros((len(yaws), 2 * p + 1, 2 * p + 1))
+    for k, a in enumerate(yaws):
         c, s = np.cos(a), np.sin(a)
         # rotation about y maps (x, z) -> (c x + s z, -s x + c z)
         rel = s2 - piv
@@ -155,50 +157,60 @@ def correlative_search(src_pts: np.ndarray, src_nrm: np.ndarray, tgt_pts: np.nda
         np.add.at(img, (ij[ok, 0], ij[ok, 1]), 1.0)
         corr = signal.correlate(like, img, mode="full", method="fft")
         c0 = np.array(img.shape) - 1
-        win = corr[c0[0] - p:c0[0] + p + 1, c0[1] - p:c0[1] + p + 1]
-        if k == 0:
-            zero_score = float(win[p, p])
-        win = win * prior
-        m = np.unravel_index(np.argmax(win), win.shape)
-        if win[m] > best[0]:
-            best = (float(win[m]), a, m[0] - p, m[1] - p)
-    score, a, di, dj = best
-    shift = np.array([di * cell, dj * cell])
-    t = np.eye(4)
-    t[:3, 3] = [piv[0], 0.0, piv[1]]
-    corr_t = t @ _yaw(a) @ invert(t)
-    corr_t[0, 3] += shift[0]
-    corr_t[2, 3] += shift[1]
-    ratio = score / zero_score if zero_score else float("inf")
-    return corr_t, float(np.linalg.norm(shift)), float(np.degrees(a)), ratio
+        vol[k] = corr[c0[0] - p:c0[0] + p + 1, c0[1] - p:c0[1] + p + 1] * prior
+    out: list[tuple[np.ndarray, float, float, float]] = []
+    order = np.argsort(vol, axis=None)[::-1]
+    taken: list[tuple[float, np.ndarray]] = []
+    for flat in order[: 50000]:
+        k, di, dj = np.unravel_index(flat, vol.shape)
+        a = float(yaws[k])
+        shift = np.array([(di - p) * cell, (dj - p) * cell])
+        if any(abs(a - a2) < np.radians(3.0) and np.linalg.norm(shift - s2_) < 0.75 for a2, s2_ in taken):
+            continue
+        taken.append((a, shift))
+        t = np.eye(4)
+        t[:3, 3] = [piv[0], 0.0, piv[1]]
+        corr_t = t @ _yaw(a) @ invert(t)
+        corr_t[0, 3] += shift[0]
+        corr_t[2, 3] += shift[1]
+        out.append((corr_t, float(vol[k, di, dj]), float(np.linalg.norm(shift)), float(np.degrees(a))))
+        if len(out) >= top:
+            break
+    return out
+
+
+def weak_directions(normals: np.ndarray, ratio: float) -> np.ndarray:
+    """Unit translation directions (K, 3) the correspondences' normals barely see.
+
+    In a corridor all normals are across it or vertical, so the corridor's axis has an
+    eigenvalue near zero in the normal covariance: ICP cannot measure a shift along it.
+    """
+    if len(normals) == 0:
+        return np.eye(3)
+    c = normals.T @ normals / len(normals)
+    w, v = np.linalg.eigh(c)
+    return v[:, w < ratio * max(w.max(), 1e-12)].T
 
 
 def plane_information(src_pts: np.ndarray, tgt_nrm: np.ndarray, cfg: GraphConfig) -> tuple[np.ndarray, int]:
-    """Point-to-plane information (6x6, Open3D order rx ry rz tx ty tz) with weak axes zeroed."""
+    """Point-to-plane information (6x6, Open3D order rx ry rz tx ty tz), weak axes unknown.
+
+    ``src_pts`` are matched source points moved into the target frame, ``tgt_nrm`` the normals
+    they match. Translation directions the normals do not constrain get zero information, so a
+    slide along a corridor cannot pull the pose graph.
+    """
     if len(src_pts) == 0:
-        return np.zeros((6, 6)), 6
+        return np.zeros((6, 6)), 3
     # n . (w x p + t) = w . (p x n) + n . t  (perturbation on the left, in the target frame)
     j = np.concatenate([np.cross(src_pts, tgt_nrm), tgt_nrm], axis=1)
     h = j.T @ j / len(j)
-    w, v = np.linalg.eigh(_scaled(h))
-    weak = w < cfg.weak_ratio * w.max()
-    w = np.where(weak, 0.0, w)
-    h = _unscaled(v @ np.diag(w) @ v.T)
+    weak = weak_directions(tgt_nrm, cfg.weak_ratio)
+    p = np.eye(6)
+    for u in weak:
+        p[3:, 3:] -= np.outer(u, u)
+    h = p.T @ h @ p
     info = h * cfg.effective_points / cfg.point_sigma_m ** 2
-    return info, int(weak.sum())
-
-
-_LEN = 2.0  # metres: rotation information scaled by this length before comparing with translation
-
-
-def _scaled(h: np.ndarray) -> np.ndarray:
-    s = np.diag([1 / _LEN] * 3 + [1.0] * 3)
-    return s @ h @ s
-
-
-def _unscaled(h: np.ndarray) -> np.ndarray:
-    s = np.diag([_LEN] * 3 + [1.0] * 3)
-    return s @ h @ s
+    return info, int(len(weak))
 
 
 def register_pair(src_path: str, tgt_path: str, src_id: int, tgt_id: int, init: np.ndarray,
@@ -219,27 +231,51 @@ def register_pair(src_path: str, tgt_path: str, src_id: int, tgt_id: int, init: 
     init = np.asarray(init, float)
     sp = np.asarray(src.points) @ init[:3, :3].T + init[:3, 3]
     sn = np.asarray(src.normals) @ init[:3, :3].T
-    corr, shift, yaw, _ = correlative_search(sp, sn, np.asarray(tgt.points), np.asarray(tgt.normals),
-                                             init[:3, 3] if pivot is None else pivot, cfg)
-    t = corr @ init
-    start = t.copy()
-    res.search_shift_m, res.search_yaw_deg = shift, yaw
-    result = None
-    for d in cfg.icp_distances_m:
-        est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=d))
-        result = reg.registration_icp(src, tgt, d, t, est, reg.ICPConvergenceCriteria(max_iteration=30))
-        t = result.transformation
+    hyps = correlative_search(sp, sn, np.asarray(tgt.points), np.asarray(tgt.normals),
+                              init[:3, 3] if pivot is None else pivot, cfg, top=cfg.hypotheses)
+    coarse_src = src.voxel_down_sample(2 * cfg.reg_voxel_m)
+    coarse_tgt = tgt.voxel_down_sample(2 * cfg.reg_voxel_m)
+    tried = []
+    for corr, _, shift, yaw in hyps + [(np.eye(4), 0.0, 0.0, 0.0)]:
+        t = corr @ init
+        for d in cfg.icp_distances_m[:-1] or cfg.icp_distances_m:
+            est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=d))
+            t = reg.registration_icp(coarse_src, coarse_tgt, d, t, est,
+                                     reg.ICPConvergenceCriteria(max_iteration=15)).transformation
+        ev = reg.evaluate_registration(coarse_src, coarse_tgt, 2 * cfg.icp_distances_m[-1], t)
+        tried.append((float(ev.fitness), np.asarray(t), shift, yaw, corr @ init))
+    tried.sort(key=lambda h: -h[0])
+    best = tried[0]
+    res.search_shift_m, res.search_yaw_deg = best[2], best[3]
+    start = best[4]
+    est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=cfg.icp_distances_m[-1]))
+    result = reg.registration_icp(src, tgt, cfg.icp_distances_m[-1], best[1], est,
+                                  reg.ICPConvergenceCriteria(max_iteration=30))
+    t = result.transformation
     res.transformation = np.asarray(t).tolist()
     res.fitness, res.rmse = float(result.fitness), float(result.inlier_rmse)
     move = invert(start) @ np.asarray(t)
     res.icp_move_m = float(np.linalg.norm(move[:3, 3]))
-    # overlap-aware fitness: share of source points near the target, counted both ways
-    cs = np.asarray(result.correspondence_set)
+    # a different alignment nearly as good in a direction the geometry constrains: ambiguous
+    ev = reg.evaluate_registration(src, tgt, cfg.icp_distances_m[-1], t)
+    cs = np.asarray(ev.correspondence_set)
+    weak = weak_directions(np.asarray(tgt.normals)[cs[:, 1]], cfg.weak_ratio) if len(cs) else np.eye(3)
+    for fit, t2, *_ in tried[1:]:
+        d = t2[:3, 3] - np.asarray(t)[:3, 3]
+        for u in weak:
+            d = d - np.dot(d, u) * u
+        apart = float(np.linalg.norm(d))
+        if apart > 1.0 and fit > cfg.ambiguity_ratio * best[0]:
+            res.reason = f"ambiguous: another alignment {apart:.1f} m away fits {fit:.2f} vs {best[0]:.2f}"
+            return res
     if len(cs) < 50:
         res.reason = "no overlap"
         return res
     if res.fitness < cfg.min_fitness:
         res.reason = f"fitness {res.fitness:.2f} < {cfg.min_fitness}"
+        return res
+    if len(weak) > 1:
+        res.reason = "degenerate overlap (only one direction constrained)"
         return res
     if res.rmse > cfg.max_rmse_m:
         res.reason = f"rmse {res.rmse:.3f} > {cfg.max_rmse_m}"

@@ -35,32 +35,37 @@ def backproject(depth: np.ndarray, k: np.ndarray, camera_to_world_arkit: np.ndar
 class VoxelAccumulator:
     """Running voxel-averaged cloud: points added in chunks, one mean point per occupied voxel."""
 
+    _OFF = 1 << 20  # voxel indices within +-2^20 (52 km at 5 cm) pack into one int64 key
+
     def __init__(self, voxel: float) -> None:
         self.voxel = float(voxel)
         self.sums = np.zeros((0, 3))
         self.counts = np.zeros(0)
-        self.keys = np.zeros((0, 3), np.int64)
+        self.keys = np.zeros(0, np.int64)
         self._pending: list[np.ndarray] = []
         self._n_pending = 0
 
     def add(self, pts: np.ndarray) -> None:
-        """Queue points; they are merged every ~200k points."""
+        """Queue points; they are merged every ~500k points."""
         if len(pts):
             self._pending.append(np.asarray(pts, float))
             self._n_pending += len(pts)
-        if self._n_pending > 200_000:
+        if self._n_pending > 500_000:
             self._flush()
+
+    def _key(self, p: np.ndarray) -> np.ndarray:
+        ijk = np.floor(p / self.voxel).astype(np.int64) + self._OFF
+        return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
 
     def _flush(self) -> None:
         if not self._pending:
             return
         p = np.concatenate(self._pending)
         self._pending, self._n_pending = [], 0
-        keys = np.concatenate([self.keys, np.floor(p / self.voxel).astype(np.int64)])
+        keys = np.concatenate([self.keys, self._key(p)])
         sums = np.concatenate([self.sums, p])
         counts = np.concatenate([self.counts, np.ones(len(p))])
-        uk, inv = np.unique(keys, axis=0, return_inverse=True)
-        inv = inv.ravel()
+        uk, inv = np.unique(keys, return_inverse=True)
         self.keys = uk
         self.sums = np.stack([np.bincount(inv, sums[:, i], len(uk)) for i in range(3)], axis=1)
         self.counts = np.bincount(inv, counts, len(uk))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gzip
 import math
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -29,6 +30,44 @@ def _open_text(path: Path):
     if path.name.endswith(".gz"):
         return gzip.open(path, "rt", encoding="utf-8", errors="replace", newline="")
     return open(path, "r", encoding="utf-8", errors="replace", newline="")
+
+
+class _LineNo:
+    """A line number computed only when an error needs it."""
+
+    def __init__(self, text: str, pos: int) -> None:
+        self.text, self.pos = text, pos
+
+    def __int__(self) -> int:
+        return self.text.count("\n", 0, self.pos) + 1
+
+
+def _read_all(path: Path) -> str:
+    try:
+        if path.name.endswith(".gz"):
+            with gzip.open(path, "rb") as fh:
+                data = fh.read()
+        else:
+            data = path.read_bytes()
+    except (EOFError, gzip.BadGzipFile, zlib.error) as exc:
+        raise InputError(f"cannot read the gzip stream ({exc}): truncated or not gzip", path=path) from None
+    return data.decode("utf-8", errors="replace")
+
+
+def _typed_lines(text: str, markers: tuple[str, ...]) -> list[tuple[int, str]]:
+    """(offset, line) of every line holding one of ``markers``, in file order."""
+    out = []
+    for m in markers:
+        i = text.find(m)
+        while i >= 0:
+            a = text.rfind("\n", 0, i) + 1
+            b = text.find("\n", i)
+            if b < 0:
+                b = len(text)
+            out.append((a, text[a:b]))
+            i = text.find(m, b)
+    out.sort(key=lambda x: x[0])
+    return out
 
 
 def _lines(path: Path) -> Iterator[tuple[int, str]]:
@@ -116,62 +155,72 @@ def parse_trace(path: Path) -> MsTrace:
         if cur:
             scans.append(Scan(time=cur_t / 1000.0, readings=tuple(cur), device=header.get("Model", "")))
 
-    for lineno, text in _lines(p):
-        n_lines = lineno
+    text_all = _read_all(p)
+    n_lines = 0 if not text_all else text_all.count("\n") + (0 if text_all.endswith("\n") else 1)
+    for line in text_all[:8000].split("\n"):
+        if not line.startswith("#"):
+            break
+        for item in line[1:].strip().split("\t"):
+            if ":" in item:
+                k, v = item.split(":", 1)
+                header[k.strip()] = v.strip()
+    good_bssid: dict[str, str] = {}
+    for pos, text in _typed_lines(text_all, ("\tTYPE_WIFI\t", "\tTYPE_WAYPOINT\t")):
+        lineno = _LineNo(text_all, pos)  # counted only if an error is raised
         if text.startswith("#"):
-            for item in text[1:].strip().split("\t"):
-                if ":" in item:
-                    k, v = item.split(":", 1)
-                    header[k.strip()] = v.strip()
             continue
-        if "\tTYPE_WIFI\t" not in text and "\tTYPE_WAYPOINT\t" not in text:
-            continue
-        parts = text.rstrip("\r\n").split("\t")
+        parts = text.rstrip("\r").split("\t")
         try:
             t = int(parts[0])
         except ValueError:
-            raise InputError(f"{parts[0]!r}: expected unix milliseconds", path=p, line=lineno, field="time") from None
+            raise InputError(f"{parts[0]!r}: expected unix milliseconds", path=p, line=int(lineno), field="time") from None
         if first_t is None:
             first_t = t
         if parts[1] == "TYPE_WAYPOINT":
             if len(parts) < 4:
-                raise InputError("expected TYPE_WAYPOINT x y", path=p, line=lineno)
+                raise InputError("expected TYPE_WAYPOINT x y", path=p, line=int(lineno))
             try:
                 x, y = float(parts[2]), float(parts[3])
             except ValueError:
-                raise InputError(f"{parts[2:4]}: expected metres", path=p, line=lineno, field="waypoint") from None
+                raise InputError(f"{parts[2:4]}: expected metres", path=p, line=int(lineno), field="waypoint") from None
             if not (math.isfinite(x) and math.isfinite(y)):
-                raise InputError("expected finite waypoint coordinates", path=p, line=lineno, field="waypoint")
+                raise InputError("expected finite waypoint coordinates", path=p, line=int(lineno), field="waypoint")
             wp_t.append(t)
             wp_xy.append((x, y))
             continue
         # TYPE_WIFI ssid bssid rssi freq [lastseen]: the SSID may hold tabs, so count from the right
         if len(parts) < 6:
-            raise InputError(f"TYPE_WIFI row has {len(parts)} fields: expected ssid bssid rssi freq lastseen", path=p, line=lineno)
+            raise InputError(f"TYPE_WIFI row has {len(parts)} fields: expected ssid bssid rssi freq lastseen", path=p, line=int(lineno))
         tail = parts[-4:] if len(parts) >= 7 else parts[-3:] + [""]
         has_seen = len(parts) >= 7
         bssid, rssi_s, freq_s, seen_s = tail
         ssid = "\t".join(parts[2 : len(parts) - (4 if has_seen else 3)])
-        if not BSSID_RE.match(bssid):
-            raise InputError(f"{bssid!r}: expected a BSSID like aa:bb:cc:dd:ee:ff", path=p, line=lineno, field="bssid")
+        b_low = good_bssid.get(bssid)
+        if b_low is None:
+            if not BSSID_RE.match(bssid):
+                raise InputError(f"{bssid!r}: expected a BSSID like aa:bb:cc:dd:ee:ff", path=p, line=int(lineno), field="bssid")
+            b_low = good_bssid[bssid] = bssid.lower()
         try:
             rssi = float(rssi_s)
         except ValueError:
-            raise InputError(f"{rssi_s!r}: expected dBm", path=p, line=lineno, field="rssi") from None
+            raise InputError(f"{rssi_s!r}: expected dBm", path=p, line=int(lineno), field="rssi") from None
         if not -120 <= rssi <= 0:
-            raise InputError(f"{rssi_s} dBm outside [-120, 0]", path=p, line=lineno, field="rssi")
+            raise InputError(f"{rssi_s} dBm outside [-120, 0]", path=p, line=int(lineno), field="rssi")
         freq = int(freq_s) if freq_s.isdigit() else None
         seen = int(seen_s) / 1000.0 if seen_s.isdigit() else None
         if cur_t is not None and t != cur_t:
             if t < cur_t:
-                raise InputError("time goes backwards between WiFi scans", path=p, line=lineno, field="time")
+                raise InputError("time goes backwards between WiFi scans", path=p, line=int(lineno), field="time")
             flush()
             cur = []
         cur_t = t
-        cur.append(Reading(bssid=bssid.lower(), rssi=rssi, ssid=ssid, freq=freq, last_seen=seen))
+        cur.append(Reading(b_low, rssi, ssid, freq, seen))
         if freq is not None:
-            freqs[bssid.lower()] = freq
+            freqs[b_low] = freq
     flush()
+    for line in text_all[-400:].split("\n"):
+        if line.startswith("#") and "endTime:" in line:
+            header["endTime"] = line.split("endTime:", 1)[1].strip()
     if n_lines == 0:
         raise InputError("empty trace file", path=p)
     start = int(header["startTime"]) if header.get("startTime", "").isdigit() else (first_t or 0)

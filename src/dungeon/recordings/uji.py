@@ -135,7 +135,7 @@ class UjiCsvReader:
         if len(df) == 0:
             raise InputError("no fingerprint rows after the header", path=p, line=2)
         values = df.iloc[:, :first]
-        nonnum = [c for c, dt in zip(aps, values.dtypes) if not np.issubdtype(dt, np.number)]
+        nonnum = [c for c, dt in zip(aps, values.dtypes) if not pd.api.types.is_numeric_dtype(dt)]
         if nonnum:
             col = nonnum[0]
             bad = pd.to_numeric(values[col], errors="coerce").isna() & values[col].notna()

@@ -29,7 +29,7 @@ BSSID_RE = re.compile(r"^[0-9a-fA-F]{2}(:[0-9a-fA-F]{2}){5}$")
 RSSI_RANGE = (-120, 0)
 #: The boot-time estimate is an upper bound, late by the shortest last-seen-to-tick latency plus the
 #: truncation of write_time; this is the assumed bound on that bias when no offset is estimated.
-BOOT_BIAS_BOUND_S = 0.5
+BOOT_BIAS_BOUND_S = 1.0
 
 
 def zone(tz: str | None) -> ZoneInfo:

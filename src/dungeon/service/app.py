@@ -265,7 +265,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         e = await engine_for(site_name(site))
         require_user(request, e)
         _check_scan(scan)
-        return FastJSON(estimate_out(e, e.locate(scan.as_dict()), len(scan.readings)))
+        return FastJSON(estimate_out(e, await e.locate_async(scan.as_dict()), len(scan.readings)))
 
     @app.post(f"{API}/sites/{{site}}/locate/batch", tags=["locate"], response_model=s.BatchOut)
     async def locate_batch(site: str, batch: s.BatchIn, request: Request) -> FastJSON:
@@ -307,7 +307,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         require_user(request, e)
         _check_scan(scan)
         sess = sessions.get(site, session_id)
-        est = e.locate(scan.as_dict())
+        est = await e.locate_async(scan.as_dict())
         with sess.lock:
             p = sess.tracker.update(scan.time if scan.time is not None else time.time(), est)
             idx = sess.add(p, settings.max_track_points)

@@ -6,6 +6,7 @@ import json
 import math
 import sqlite3
 import threading
+from collections import OrderedDict
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,10 +45,19 @@ class SiteEngine:
     plans: dict[int, fp.FloorPlan] = field(default_factory=dict)
     require_token: bool | None = None
     checked_at: float = 0.0
+    batcher: Any = None
 
     def locate(self, scan: Mapping[str, float]) -> Estimate:
         """The localizer's answer for one scan."""
         return self.localizer.predict_one(scan)
+
+    async def locate_async(self, scan: Mapping[str, float]) -> Estimate:
+        """The answer for one scan, micro-batched with concurrent requests (see `batching`)."""
+        if self.batcher is None:
+            from dungeon.service.batching import MicroBatcher
+
+            self.batcher = MicroBatcher(self.locate, self.locate_many)
+        return await self.batcher.locate(scan)
 
     def locate_many(self, scans: Sequence[Mapping[str, float]]) -> list[Estimate]:
         """Answers for many scans (the localizer's batch path)."""
@@ -85,6 +95,8 @@ class EngineCache:
         self.data_dir = Path(data_dir)
         self.version_check_s = version_check_s
         self._engines: dict[str, SiteEngine] = {}
+        self._fitted: "OrderedDict[tuple[str, int], SiteEngine]" = OrderedDict()  # recent versions, for rollback
+        self.keep_versions = 4
         self._lock = threading.Lock()
         self.fits = 0  # how many times a localizer was fitted (for tests and logs)
 
@@ -126,7 +138,13 @@ class EngineCache:
                 return e
             if version is None:
                 raise EmptyDatabaseError(f"site {site!r} has no published database version yet", field="site")
-            e = self._fit(site, int(version))
+            e = self._fitted.get((site, int(version)))
+            if e is None:
+                e = self._fit(site, int(version))
+                self._fitted[(site, int(version))] = e
+                while len(self._fitted) > self.keep_versions * max(1, len(self._engines)):
+                    self._fitted.popitem(last=False)
+            self._fitted.move_to_end((site, int(version)))
             e.require_token = require
             e.checked_at = time.monotonic()
             self._engines[site] = e
@@ -136,6 +154,8 @@ class EngineCache:
         """Forget a site's engine (next request re-reads it)."""
         with self._lock:
             self._engines.pop(site, None)
+            for key in [k for k in self._fitted if k[0] == site]:
+                self._fitted[key].plans.clear()  # the floor plan may have changed
 
     def _fit(self, site: str, version: int) -> SiteEngine:
         with SiteStore(site_path(self.data_dir, site), readonly=True) as st:

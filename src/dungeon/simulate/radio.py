@@ -18,6 +18,9 @@ Received power of radio ``a`` at point ``x`` (dBm)::
 * ``F``: per-scan fast fading, Gaussian in dB (sigma 2-3 dB for the averaged RSSI a phone reports;
   Kaemarungsi & Krishnamurthy, "Properties of indoor received signal strength for WLAN location
   fingerprinting", MobiQuitous 2004).
+* Body shadowing: the surveyor's body costs up to ``body_loss_db`` (6 dB) when the AP is behind
+  them (orientation effects of 5-10 dB in Kaemarungsi & Krishnamurthy 2004, and Bahl &
+  Padmanabhan, "RADAR", INFOCOM 2000, who measured ~5 dB from the user's orientation).
 * Receiver sensitivity: detection falls off around -92 dBm and nothing below -95 dBm is reported
   (the real Equad-01 table has no reading below -95 dBm).
 * Change over days (:meth:`RadioMap.on_day`): transmit-power drift and radio-resource-management
@@ -42,7 +45,7 @@ F_5G = (5180, 5200, 5220, 5240, 5260, 5280, 5300, 5320, 5500, 5520, 5540, 5560, 
 class RadioParams:
     """Radio-model constants (defaults from the literature cited in the module docstring)."""
 
-    tx_power_dbm: tuple[float, float] = (10.0, 17.0)
+    tx_power_dbm: tuple[float, float] = (7.0, 14.0)
     pl0_2g4_db: float = 40.0
     pl0_5g_db: float = 46.4
     exponent: float = 3.2
@@ -51,22 +54,23 @@ class RadioParams:
     shadow_sigma_db: float = 4.0
     shadow_decorrelation_m: float = 4.0
     shadow_features: int = 48
-    fast_fading_db: float = 2.5
+    fast_fading_db: float = 3.0
+    body_loss_db: float = 6.0  # surveyor's body between phone and AP (AP behind)
     sensitivity_dbm: float = -95.0
-    detect_mid_dbm: float = -91.0  # 50 % detection probability
-    detect_width_db: float = 1.5
-    miss_prob: float = 0.03  # an AP above sensitivity missed by a scan anyway
+    detect_mid_dbm: float = -90.0  # 50 % detection probability
+    detect_width_db: float = 2.0
+    miss_prob: float = 0.15  # an AP above sensitivity missed by a scan anyway
     ap_spacing_m: float = 18.0  # corridor APs, one every ~18 m of corridor
     room_ap_fraction: float = 0.15
     foreign_aps_per_1000m2: float = 2.5  # printers, hotspots, neighbours (2.4 GHz, weak)
     ssids: tuple[str, ...] = ("DungeonNet", "DungeonNet-Guest")
     # --- change over days (per day) ---
     tx_drift_db_per_sqrt_day: float = 0.8
-    rrm_rate_per_day: float = 0.08  # probability/day that a radio's power gets a +-3/6 dB step
-    remove_rate_per_day: float = 0.015
+    rrm_rate_per_day: float = 0.25  # probability/day that a radio's power gets a +-3/6 dB step
+    remove_rate_per_day: float = 0.05
     add_rate_per_day: float = 0.01
     move_rate_per_day: float = 0.01
-    env_decorrelation_days: float = 12.0  # furniture: shadowing re-drawn with rho = exp(-d/tau)
+    env_decorrelation_days: float = 3.0  # furniture: shadowing re-drawn with rho = exp(-d/tau)
     people_loss_db: float = 1.0  # per-day random body/crowd loss level (sigma)
 
 
@@ -107,8 +111,13 @@ class RadioMap:
         rho = np.sqrt(1.0 - self.env_mix**2)
         return p.shadow_sigma_db * (rho * s0 + self.env_mix * s1)
 
-    def mean_rssi(self, positions: np.ndarray, building: Building, floors: np.ndarray | None = None) -> np.ndarray:
-        """Local-mean received power (N, R) in dBm at building-frame points (no fast fading)."""
+    def mean_rssi(
+        self, positions: np.ndarray, building: Building, floors: np.ndarray | None = None, heading: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Local-mean received power (N, R) in dBm at building-frame points (no fast fading).
+
+        With ``heading`` (walking direction, radians) the surveyor's body shadows APs behind them.
+        """
         p = self.params
         pos = np.atleast_2d(np.asarray(positions, dtype=float))
         if floors is None:
@@ -123,6 +132,10 @@ class RadioMap:
         nfl = np.abs(floors[:, None] - self.ap_floor[None])
         shadow = self._shadow(pos[:, :2])
         people = 0.0 if self.extra_loss is None else self.extra_loss[None]
+        body = 0.0
+        if heading is not None:
+            to_ap = np.arctan2(self.ap_pos[None, :, 1] - pos[:, None, 1], self.ap_pos[None, :, 0] - pos[:, None, 0])
+            body = p.body_loss_db * (1.0 - np.cos(to_ap - np.asarray(heading)[:, None])) / 2.0
         is5 = self.freqs >= 5000
         pl0 = np.where(is5, p.pl0_5g_db, p.pl0_2g4_db)
         kw = np.where(is5, p.wall_factor_5g, 1.0)
@@ -135,6 +148,7 @@ class RadioMap:
             - nfl[:, ph] * p.floor_loss_db
             + shadow[:, ph]
             - (people[:, ph] if np.ndim(people) else 0.0)
+            - (body[:, ph] if np.ndim(body) else 0.0)
         )
         rssi[:, ~self.active] = -np.inf
         return rssi

@@ -76,6 +76,63 @@ def _write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
+@dataclass
+class WifiWalk:
+    """One day's walk and WiFi scans in memory (what the writers turn into files)."""
+
+    walk: Walk
+    frame_times: np.ndarray  # true UTC s of each camera frame
+    scan_times: np.ndarray  # true UTC s of each fresh scan
+    scan_pos: np.ndarray  # (S, 3) building frame
+    radio: RadioMap
+    rssi: np.ndarray  # (S, R) dBm, NaN = not heard
+    ipad_off: float
+    phone_off: float
+    ipad_boot: float
+    phone_boot: float
+    w0: float
+    w1: float
+    dwell: np.ndarray  # (R,) seconds before the scan's end at which each radio was heard
+
+
+def wifi_walk(
+    building: Building, radio0: RadioMap, seed: int, day: int, minutes: float, walk_params: WalkParams,
+    start_epoch: float, device_offset_db: float = 0.0, rng: np.random.Generator | None = None,
+) -> WifiWalk:
+    """Simulate one day's walk, clocks and WiFi scans without writing anything."""
+    rng = rng if rng is not None else np.random.default_rng([seed, day, 1])
+    walk: Walk = simulate_walk(building, minutes, np.random.default_rng([seed, day, 2]), walk_params)
+    T = start_epoch + walk.t
+    # clocks: the iPad's and the phone's wall clocks are off the true time by known amounts
+    ipad_off = float(rng.normal(0.0, 0.3))
+    phone_off = float(rng.normal(0.0, 1.0))
+    ipad_boot = start_epoch - float(rng.uniform(2e4, 8e5))
+    phone_boot = start_epoch - float(rng.uniform(2e4, 8e5))
+    # WiFi: the phone starts a few seconds before the iPad and stops after it
+    w0 = start_epoch - float(rng.uniform(2.0, 8.0))
+    w1 = T[-1] + float(rng.uniform(2.0, 5.0))
+    st = scan_times(w0, w1, rng)
+    radio = radio0.on_day(day, building, seed)
+    # a scan sweeps the 2.4 GHz channels first, then 5 GHz: each radio is heard at its own moment
+    is5 = radio.freqs >= 5000
+    drng = np.random.default_rng([seed, day, 6])
+    dwell = np.where(is5, drng.uniform(0.0, 1.4, len(is5)), drng.uniform(1.5, 1.8, len(is5)))
+
+    def at(times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tt = np.clip(times, T[0], T[-1])
+        pos = np.stack([np.interp(tt, T, walk.pos_b[:, k]) for k in range(3)], 1)
+        ahead = np.stack([np.interp(np.clip(tt + 0.5, T[0], T[-1]), T, walk.pos_b[:, k]) for k in range(2)], 1)
+        d = ahead - pos[:, :2]
+        return pos, np.arctan2(d[:, 1], d[:, 0])
+
+    spos, _ = at(st)
+    p24, h24 = at(st - 1.65)
+    p5, h5 = at(st - 0.7)
+    mean = np.where(is5[None], radio.mean_rssi(p5, building, heading=h5), radio.mean_rssi(p24, building, heading=h24))
+    rssi = radio.scan(mean, np.random.default_rng([seed, day, 3]), device_offset_db)
+    return WifiWalk(walk, T, st, spos, radio, rssi, ipad_off, phone_off, ipad_boot, phone_boot, w0, w1, dwell)
+
+
 def simulate_day(
     out: Path,
     day: int,
@@ -98,30 +155,20 @@ def simulate_day(
     folder.mkdir(parents=True)
     truth = folder / "truth"
     truth.mkdir()
-    walk: Walk = simulate_walk(building, minutes, np.random.default_rng([seed, day, 2]), walk_params)
-    T = start_epoch + walk.t
-    # clocks: the iPad's and the phone's wall clocks are off the true time by known amounts
-    ipad_off = float(rng.normal(0.0, 0.3))
-    phone_off = float(rng.normal(0.0, 1.5))
-    ipad_boot = start_epoch - float(rng.uniform(2e4, 8e5))
-    phone_boot = start_epoch - float(rng.uniform(2e4, 8e5))
+    w = wifi_walk(building, radio0, seed, day, minutes, walk_params, start_epoch, device_offset_db, rng)
+    walk, T, st, spos, radio, rssi = w.walk, w.frame_times, w.scan_times, w.scan_pos, w.radio, w.rssi
+    ipad_off, phone_off, ipad_boot, phone_boot, w0, w1 = w.ipad_off, w.phone_off, w.ipad_boot, w.phone_boot, w.w0, w.w1
     uptime_ns = np.round((T - ipad_boot) * 1e9).astype(np.int64)
     unix_s = np.floor(T + ipad_off + 0.002).astype(np.int64)
-    # WiFi: the phone starts a few seconds before the iPad and stops after it
-    w0 = start_epoch - float(rng.uniform(2.0, 8.0))
-    w1 = T[-1] + float(rng.uniform(2.0, 5.0))
-    st = scan_times(w0, w1, rng)
-    tt = np.clip(st, T[0], T[-1])
-    spos = np.stack([np.interp(tt, T, walk.pos_b[:, k]) for k in range(3)], 1)
-    radio = radio0.on_day(day, building, seed)
-    mean = radio.mean_rssi(spos, building)
-    rssi = radio.scan(mean, np.random.default_rng([seed, day, 3]), device_offset_db)
     csv_path, ticks = write_wifi_csv(
         folder, w0, w1, st, rssi, radio.bssids, radio.ssids, radio.freqs, rng, tz=tz,
         phone_clock_offset_s=phone_off, phone_boot_epoch=phone_boot, full_width=full_width,
+        tick_rng=np.random.default_rng([seed, day, 5]), dwell=w.dwell,
     )
     rid = recording_id(start_epoch + ipad_off, tz, rng)
-    device_id = str(np.random.default_rng([seed, 99]).integers(1 << 62))
+    import uuid
+
+    device_id = str(uuid.UUID(bytes=np.random.default_rng([seed, 99]).bytes(16), version=4)).upper()
     rec = write_multiscan(
         folder, rid, uptime_ns, unix_s, walk.reported_c2w, walk.pos_b, walk.rot_b, building,
         np.random.default_rng([seed, day, 4]), walk_params.fps, device_id, progress=progress,
@@ -163,6 +210,14 @@ def simulate_day(
     return DayOutput(day, folder, csv_path, rec, truth, len(T), len(st))
 
 
+def day_start(t0: float, seed: int, day: int) -> float:
+    """True UTC start of day ``day``'s walk: day 0 at ``t0``, later days +-3 h around the same time."""
+    if day == 0:
+        return t0
+    rng = np.random.default_rng([seed, day, 0])
+    return t0 + day * 86400.0 + float(rng.uniform(-3 * 3600, 3 * 3600))
+
+
 def simulate_scenario(
     out: str | Path,
     seed: int = 7,
@@ -201,8 +256,7 @@ def simulate_scenario(
     sc = Scenario(out=out, seed=seed, building=b, radio=rm)
     tm = minutes if test_minutes is None else test_minutes
     for d in days:
-        rng = np.random.default_rng([seed, d, 0])
-        start_d = t0 + d * 86400.0 + (0.0 if d == 0 else float(rng.uniform(-3 * 3600, 3 * 3600)))
+        start_d = day_start(t0, seed, d)
         mins = minutes if d == 0 else tm
         n_frames = int(mins * 60 * wp.fps)
         cb = None

@@ -66,6 +66,14 @@ def scan_times(start: float, end: float, rng: np.random.Generator, interval: tup
     return np.array(out)
 
 
+def tick_schedule(start: float, end: float, rng: np.random.Generator, overhead_s: tuple[float, float] = (0.035, 0.06)) -> np.ndarray:
+    """The app's tick times: each 1000 ms after the previous tick finished (so ~1.05 s apart)."""
+    n = int((end - start) / 1.0) + 2
+    steps = 1.0 + rng.uniform(*overhead_s, n)
+    t = start + np.concatenate([[0.0], np.cumsum(steps)])
+    return t[t < end]
+
+
 def write_wifi_csv(
     folder: Path,
     start: float,
@@ -81,20 +89,18 @@ def write_wifi_csv(
     phone_boot_epoch: float | None = None,
     full_width: bool = True,
     tick_overhead_s: tuple[float, float] = (0.035, 0.06),
+    tick_rng: np.random.Generator | None = None,
+    dwell: np.ndarray | None = None,
 ) -> tuple[Path, WifiTicks]:
     """Write ``WiFiCapture_<yyyyMMdd_HHmmss>.csv``; phone clock = true time + offset."""
     zone = ZoneInfo(tz)
     boot = phone_boot_epoch if phone_boot_epoch is not None else start - rng.uniform(3600, 86400 * 3)
-    ticks = []
-    t = start
-    while t < end:
-        ticks.append(t)
-        t += 1.0 + rng.uniform(*tick_overhead_s)
-    ticks_a = np.array(ticks)
+    ticks_a = tick_schedule(start, end, tick_rng if tick_rng is not None else rng, tick_overhead_s)
     name_t = datetime.fromtimestamp(start + phone_clock_offset_s, tz=zone)
     path = folder / f"WiFiCapture_{name_t:%Y%m%d_%H%M%S}.csv"
     # per-AP last-seen offsets within a scan (channel dwell, ~2.4 s sweep)
-    dwell = np.where(np.asarray(freqs) >= 5000, rng.uniform(0.3, 1.8, len(bssids)), rng.uniform(0.0, 0.3, len(bssids)))
+    if dwell is None:
+        dwell = np.where(np.asarray(freqs) >= 5000, rng.uniform(0.0, 1.4, len(bssids)), rng.uniform(1.5, 1.8, len(bssids)))
     caps = [
         "[WPA2-EAP-CCMP][ESS]" if s == "DungeonNet" else ("[ESS]" if s.endswith("Guest") else "[WPA2-PSK-CCMP][ESS]")
         for s in ssids

@@ -111,6 +111,9 @@ def import_table(
             new_ids: list[np.ndarray] = []
             for i, (gname, sources, rows, meta) in enumerate(groups):
                 sub = table.subset(rows)
+                if len(groups) > 1:  # only the APs this survey heard
+                    heard = ~np.all(np.isnan(sub.rssi), axis=0)
+                    sub = _columns(sub, heard)
                 t = sub.times[np.isfinite(sub.times)]
                 s = store.add_survey(
                     gname, fmt, sources, device=(sub.devices[0] if sub.devices else ""),
@@ -243,6 +246,16 @@ def _ap_coverage(store: SiteStore, version: int | None) -> list[dict]:
         (version,),
     ).fetchall()
     return [dict(r) | {"coverage": r["fingerprints"] / n if n else math.nan} for r in rows]
+
+
+def _columns(t: FingerprintTable, keep: np.ndarray) -> FingerprintTable:
+    """The same rows with only the AP columns in ``keep``."""
+    bssids = [b for b, k in zip(t.bssids, keep) if k]
+    return FingerprintTable(
+        bssids=bssids, rssi=t.rssi[:, keep], positions=t.positions, floors=t.floors, buildings=t.buildings,
+        times=t.times, ids=t.ids, survey_ids=t.survey_ids, devices=t.devices,
+        ssids={b: t.ssids[b] for b in bssids if b in t.ssids}, meta=t.meta,
+    )
 
 
 def known_formats() -> list[str]:

@@ -77,7 +77,7 @@
       ctx.stroke(); ctx.setLineDash([]);
     }
     // raw fixes
-    ctx.fillStyle = "rgba(120,120,120,0.7)";
+    ctx.fillStyle = "rgba(245,124,0,0.85)";
     for (const q of state.raw.filter(onFloor)) {
       const [u, v] = toPixel(p, q); ctx.beginPath(); ctx.arc(u, v, 1.6 * lw, 0, 2 * Math.PI); ctx.fill();
     }

@@ -1,0 +1,145 @@
+"""Where the clouds for alignment come from, and where they are kept.
+
+Decision: clouds live **in the site store as assets** (binary PLY, float32), so a site file is
+self-contained and ``dungeon align`` needs nothing but the data dir:
+
+- ``cloud.ply``: the site cloud, site frame (z up);
+- ``cloud-<survey_id>.ply``: one survey's cloud in its own frame (z up: its ARKit frame through
+  :func:`dungeon.types.arkit_to_site`), ``meta.frame = "own"``.
+
+A survey without a cloud asset gets one from, in order: ``meta["map_dir"]/cloud.ply`` (a
+``dungeon map`` output, ARKit frame), else its MultiScan source folder (``survey_sources``),
+mapped with :func:`dungeon.mapping.pipeline.map_recording` (``builder="map"``, drift-corrected)
+or back-projected with the recorded poses by :func:`dungeon.mapping.quickcloud.cloud_from_recording`
+(``builder="quick"``). The site cloud is the reference survey's cloud (the first survey in the
+site frame with a cloud) through that survey's transform.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+
+from dungeon.errors import ConfigError, NotFoundError
+from dungeon.mapping import quickcloud as qc
+from dungeon.types import arkit_to_site
+
+if TYPE_CHECKING:  # pragma: no cover
+    from dungeon.fingerprints.store import SiteStore
+
+SITE_CLOUD = "cloud.ply"
+BUILDERS = ("quick", "map")
+
+
+def survey_cloud_name(survey_id: int) -> str:
+    """Asset name of a survey's own-frame cloud."""
+    return f"cloud-{int(survey_id)}.ply"
+
+
+def _asset_points(store: "SiteStore", name: str) -> np.ndarray | None:
+    try:
+        data, _, _ = store.get_asset(name)
+    except NotFoundError:
+        return None
+    return qc.read_ply(data)
+
+
+def multiscan_source(survey: dict) -> Path | None:
+    """The MultiScan recording folder among a survey's sources, if any still exists."""
+    from dungeon.recordings.base import get_reader
+
+    reader = get_reader("multiscan")
+    paths = [s["path"] for s in survey.get("sources", [])]
+    if (survey.get("meta") or {}).get("multiscan"):
+        paths.insert(0, survey["meta"]["multiscan"])
+    for path in paths:
+        p = Path(path)
+        if p.exists() and (p.is_dir() or p.suffix == ".jsonl"):
+            try:
+                if reader.sniff(p):
+                    return p
+            except Exception:  # noqa: BLE001 - a source that is not a recording
+                continue
+    return None
+
+
+def survey_cloud(
+    store: "SiteStore", survey_id: int, *, builder: str = "quick", map_root: Path | None = None,
+    voxel: float = 0.05, stride: int = 5, progress: Callable[[str], None] | None = None,
+) -> np.ndarray:
+    """A survey's cloud (M, 3) in its own frame (z up), built and cached as an asset if missing."""
+    if builder not in BUILDERS:
+        raise ConfigError(f"unknown cloud builder {builder!r}: expected one of {', '.join(BUILDERS)}", field="builder")
+    name = survey_cloud_name(survey_id)
+    pts = _asset_points(store, name)
+    if pts is not None:
+        return pts
+    s = store.survey(survey_id)
+    meta = dict(s.get("meta") or {})
+    source: dict[str, Any]
+    map_dir = meta.get("map_dir")
+    if map_dir and (Path(map_dir) / "cloud.ply").is_file():
+        pts = arkit_to_site(qc.read_ply(Path(map_dir) / "cloud.ply"))
+        source = {"from": "map_dir", "map_dir": str(map_dir)}
+    else:
+        folder = multiscan_source(s)
+        if folder is None:
+            raise NotFoundError(
+                f"survey {survey_id} has no point cloud: no {name} asset, no meta.map_dir with cloud.ply and no "
+                "MultiScan recording among its sources (run `dungeon map` and record its folder)", field="survey")
+        if builder == "map":
+            from dungeon.mapping.pipeline import map_recording
+
+            out = (map_root or store.path.parent / "maps") / store.site / f"survey-{survey_id}"
+            if progress:
+                progress(f"mapping survey {survey_id} ({folder.name})")
+            res = map_recording(folder, out)
+            pts = arkit_to_site(qc.read_ply(out / "cloud.ply"))
+            meta["map_dir"] = str(res.out)
+            store.update_survey(survey_id, meta=meta)
+            source = {"from": "map_recording", "map_dir": str(res.out)}
+        else:
+            from dungeon.recordings.base import get_reader
+
+            if progress:
+                progress(f"back-projecting survey {survey_id} depth ({folder.name})")
+            rec = get_reader("multiscan").read(folder)
+            pts = arkit_to_site(qc.cloud_from_recording(rec, stride=stride, voxel=voxel))
+            source = {"from": "quickcloud", "recording": str(folder), "stride": stride}
+    store.put_asset(name, qc.ply_bytes(pts), "application/x-ply",
+                    meta={"frame": "own", "survey": int(survey_id), "voxel": voxel, **source})
+    return pts
+
+
+def reference_survey(store: "SiteStore") -> dict:
+    """The survey that defines the site frame: the first one in the site frame with a cloud source."""
+    for s in store.surveys():
+        if s["frame"] != "site":
+            continue
+        has_asset = True
+        try:
+            store.get_asset(survey_cloud_name(s["id"]))
+        except NotFoundError:
+            has_asset = False
+        md = (s.get("meta") or {}).get("map_dir")
+        if has_asset or (md and (Path(md) / "cloud.ply").is_file()) or multiscan_source(s) is not None:
+            return s
+    raise NotFoundError(
+        f"site {store.site!r} has no cloud: no {SITE_CLOUD} asset and no site-frame survey with a recording",
+        field="site")
+
+
+def site_cloud(store: "SiteStore", **kw: Any) -> np.ndarray:
+    """The site cloud (M, 3), site frame; built from the reference survey and cached if missing."""
+    pts = _asset_points(store, SITE_CLOUD)
+    if pts is not None:
+        return pts
+    ref = reference_survey(store)
+    own = survey_cloud(store, ref["id"], **kw)
+    t = np.asarray(ref["transform"], float) if ref.get("transform") else np.eye(4)
+    pts = own @ t[:3, :3].T + t[:3, 3]
+    store.put_asset(SITE_CLOUD, qc.ply_bytes(pts), "application/x-ply",
+                    meta={"frame": "site", "from_survey": int(ref["id"])})
+    return pts

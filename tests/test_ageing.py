@@ -1,0 +1,146 @@
+"""Ageing study: UJI long-term (real data, the acceptance command), simulated days, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dungeon.cli import main
+from dungeon.errors import ConfigError, InputError
+from dungeon.freshness.ageing import AgeingConfig, ageing_study, run_ageing
+from dungeon.freshness.simulated import scenario_periods, simulated_periods
+
+
+@pytest.fixture(scope="module")
+def uji(shared_data) -> Path:
+    return shared_data / "uji_longterm"
+
+
+def _p75_by_hand(train_dir: Path, test_dir: Path) -> float:
+    """The protocol without the product: 9-NN on +100 -> -105, 2-D error, 75th percentile."""
+    def load(d: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
+        r = np.loadtxt(d / f"{name}rss.csv", delimiter=",")
+        c = np.loadtxt(d / f"{name}crd.csv", delimiter=",")
+        return np.where(r == 100, -105.0, r), c
+
+    a, ca = load(train_dir, "trn01")
+    tests = [load(test_dir, f"tst{i:02d}") for i in range(1, 6)]
+    b = np.concatenate([t[0] for t in tests])
+    cb = np.concatenate([t[1] for t in tests])
+    d = (b * b).sum(axis=1)[:, None] + (a * a).sum(axis=1)[None, :] - 2.0 * b @ a.T  # exact: integer dBm
+    nn = np.argsort(d, axis=1, kind="stable")[:, :9]
+    est = ca[nn, :2].mean(axis=1)
+    return float(np.percentile(np.linalg.norm(est - cb[:, :2], axis=1), 75))
+
+
+def test_acceptance_command_on_real_months(uji, tmp_path, capsys):
+    code = main(["ageing", str(uji), "--json", "--report", str(tmp_path / "rep")])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    months = out["months"]
+    present = sorted(int(d.name) for d in (uji / "db").iterdir() if d.is_dir())
+    assert [m["month"] for m in months] == present
+    for m in months:
+        for key in ("fixed_p75", "refreshed_p75", "same_month_p75", "refreshed_fraction", "floor_hit_rate"):
+            assert isinstance(m[key], float), key
+        assert 3.0 <= m["fixed_p75"] <= 3.8  # the dataset's reference: about 3.4 m
+        assert 3.0 <= m["same_month_p75"] <= 3.8  # about 3.3 m
+        assert 3.0 <= m["refreshed_p75"] <= 3.8
+        assert m["floor_hit_rate"] > 0.99
+        assert 0.0 <= m["refreshed_fraction"] <= 0.2
+    first = months[0]
+    assert first["fixed_p75"] == first["refreshed_p75"] == first["same_month_p75"]
+    assert first["refreshed_fraction"] == 0.0
+    assert all(m["refreshed_fraction"] > 0.15 and m["recollected"] <= 115 for m in months[1:])
+    # the fixed map's figure equals an independent implementation of the protocol (month 02)
+    assert months[1]["fixed_p75"] == pytest.approx(_p75_by_hand(uji / "db" / "01", uji / "db" / "02"), abs=1e-3)
+    png = tmp_path / "rep" / "ageing.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len((tmp_path / "rep" / "ageing.csv").read_text().splitlines()) == len(months) + 1
+
+
+def _link_months(uji: Path, dst: Path, months: list[str], skip: set[str] = frozenset()) -> Path:
+    """A dataset copy made of symbolic links (no data copied), leaving out the files in ``skip``."""
+    db = dst / "db"
+    for m in months:
+        (db / m).mkdir(parents=True)
+        for f in (uji / "db" / m).iterdir():
+            if f.name not in skip:
+                (db / m / f.name).symlink_to(f)
+    return dst
+
+
+def test_shorter_copy_needs_no_code(uji, tmp_path):
+    root = _link_months(uji, tmp_path, ["01", "02"], skip={f"trn{i:02d}{t}.csv" for i in range(2, 16) for t in ("rss", "crd", "tms", "ids")})
+    res = ageing_study(root)
+    assert [m.month for m in res.months] == [1, 2]
+    assert res.months[1].recollected == int(0.2 * 576)
+
+
+def test_month_with_missing_file_is_refused(uji, tmp_path, capsys):
+    root = _link_months(uji, tmp_path, ["01", "02"], skip={"tst03crd.csv"})
+    with pytest.raises(InputError, match="month 01 lacks tst03crd.csv"):
+        ageing_study(root)
+    code = main(["ageing", str(root), "--json"])
+    err = capsys.readouterr()
+    assert code == 2 and err.out == ""
+    assert "tst03crd.csv" in err.err and "Traceback" not in err.err and err.err.count("error:") == 1
+
+
+@pytest.mark.parametrize("budget", [0.0, -0.2, 1.5, float("nan")])
+def test_budget_outside_unit_interval(tmp_path, budget, capsys):
+    with pytest.raises(ConfigError, match="outside"):
+        AgeingConfig(budget=budget).validate()
+    code = main(["ageing", str(tmp_path), "--budget", str(budget), "--json"])
+    err = capsys.readouterr().err
+    assert code == 2 and "budget" in err and "Traceback" not in err
+
+
+@pytest.fixture(scope="module")
+def sim_days():
+    return simulated_periods(seed=7, days=(0, 1, 10, 20))
+
+
+def test_simulated_days_age_and_refresh_helps(sim_days):
+    res = run_ageing(sim_days, AgeingConfig(k=3, fill=-100.0, cell_m=4.0))
+    by = {m.month: m for m in res}
+    assert by[20].fixed_p75 > 2 * by[0].fixed_p75  # the map ages (the paper: 3 m -> 11 m)
+    assert by[20].same_month_p75 < by[20].fixed_p75 / 2
+    assert by[20].refreshed_p75 < by[20].fixed_p75  # a 20 % refresh buys part of it back
+    assert all(m.refreshed_fraction <= 0.2 for m in res)
+
+
+def test_refresh_is_chosen_without_the_current_test_set(sim_days):
+    cfg = AgeingConfig(k=3, fill=-100.0, cell_m=4.0)
+    a = run_ageing(sim_days, cfg)
+    scrambled = dict(sim_days)
+    train, test = scrambled[20]
+    t = test.subset(np.arange(len(test)))
+    t.positions = t.positions[::-1].copy()  # the last day's test set is garbage now
+    scrambled[20] = (train, t)
+    b = run_ageing(scrambled, cfg)
+    assert a[-1].refreshed_from_month == b[-1].refreshed_from_month
+    assert a[-1].recollected == b[-1].recollected
+    assert a[-1].fixed_p75 != b[-1].fixed_p75  # (the scramble did change the evaluation)
+
+
+def test_written_scenario_folder_is_read(tmp_path):
+    # the simulator's truth/scans.npz layout, with a tiny synthetic walk
+    rng = np.random.default_rng(0)
+    for day in (0, 3):
+        d = tmp_path / f"day{day:02d}" / "truth"
+        d.mkdir(parents=True)
+        n = 40
+        t = 1.7e9 + day * 86400 + np.arange(n) * 3.0
+        pos = np.column_stack([np.arange(n) * 1.0, np.zeros(n), np.full(n, 1.2)])
+        rssi = np.where(rng.random((n, 3)) < 0.9, rng.integers(-90, -40, (n, 3)), np.nan)
+        np.savez(d / "scans.npz", times=t, pos_building=pos, rssi=rssi, bssids=np.array(["a", "b", "c"]))
+    periods = scenario_periods(tmp_path, block_s=30.0)
+    train, test = periods[3]
+    assert len(train) + len(test) == 40 and len(train) == 20  # 10 scans per 30 s block, alternating
+    assert np.all(np.floor((train.times - train.times[0]) / 30.0) % 2 == 0)
+    res = ageing_study(tmp_path, AgeingConfig(k=1, fill=-100.0))
+    assert [m.month for m in res.months] == [0, 3]

@@ -1,0 +1,168 @@
+"""KNNLocalizer: backends agree, ties, votes, unknowns, bad input, accuracy on UJIIndoorLoc."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dungeon.errors import ConfigError, EmptyDatabaseError, InputError
+from dungeon.evaluation import datasets
+from dungeon.localize.knn import KNNLocalizer, best_localizer, paper_localizer
+from dungeon.types import FingerprintTable, Reading, Scan
+
+
+@pytest.fixture(scope="module")
+def uji(shared_data: Path):
+    return datasets.uji_indoorloc(shared_data / "ujiindoorloc")
+
+
+@pytest.fixture(scope="module")
+def small(uji):
+    """3,000 training rows (every 6th, empty rows included) and 150 validation queries."""
+    train, test = uji
+    return train.subset(np.arange(0, len(train), 6)), test.subset(np.arange(0, len(test), 7)[:150])
+
+
+def table(rssi, positions, floors=None, buildings=None, bssids=None) -> FingerprintTable:
+    r = np.asarray(rssi, dtype=np.float32)
+    n = len(r)
+    return FingerprintTable(
+        bssids=bssids or [f"aa:00:00:00:00:{j:02x}" for j in range(r.shape[1])],
+        rssi=r, positions=np.asarray(positions, dtype=float),
+        floors=np.zeros(n, np.int64) if floors is None else np.asarray(floors),
+        buildings=np.zeros(n, np.int64) if buildings is None else np.asarray(buildings),
+        times=np.full(n, np.nan), ids=np.arange(100, 100 + n))
+
+
+def reference_neighbours(train: FingerprintTable, test: FingerprintTable, k: int, p: float, fill: float):
+    """Plain definition, computed here: filled vectors, Minkowski, stable sort (ties -> first row)."""
+    X = np.where(np.isnan(train.rssi), fill, train.rssi).astype(np.float64)
+    Q = np.where(np.isnan(test.rssi), fill, test.rssi).astype(np.float64)
+    heard = np.flatnonzero(~np.isnan(train.rssi).all(axis=0))
+    X, Q = X[:, heard], Q[:, heard]
+    D = np.stack([(np.abs(q[None, :] - X) ** p).sum(axis=1) for q in Q]) ** (1 / p)
+    idx = np.argsort(D, axis=1, kind="stable")[:, :k]
+    return idx, np.take_along_axis(D, idx, axis=1)
+
+
+@pytest.mark.parametrize("p,k", [(2.0, 1), (2.0, 5), (1.0, 3), (3.0, 2)])
+def test_every_backend_returns_the_same_neighbours(small, p: float, k: int) -> None:
+    train, test = small
+    loc = KNNLocalizer(k=k, p=p, fill=-105, calibrate=False).fit(train)
+    ref_idx, ref_d = reference_neighbours(train, test, k, p, -105.0)
+    backends = ["sparse", "brute"] + (["blas"] if p == 2 else [])
+    for be in backends:
+        nb = loc.kneighbors(test, backend=be)
+        np.testing.assert_array_equal(nb.rows, ref_idx, err_msg=be)
+        np.testing.assert_allclose(nb.distances, ref_d, rtol=1e-9, err_msg=be)
+    # the single-query fast path (dict scans) agrees too
+    scans = test.scans()
+    for i in range(0, len(scans), 10):
+        est = loc.predict_one(scans[i])
+        assert [n.fingerprint_id for n in est.neighbours] == list(train.ids[ref_idx[i]])
+        np.testing.assert_allclose([n.signal_distance for n in est.neighbours], ref_d[i], rtol=1e-9)
+
+
+def test_transformed_backends_agree(small) -> None:
+    train, test = small
+    loc = KNNLocalizer(k=4, transform="powed", fill=-105, calibrate=False).fit(train)
+    a = loc.kneighbors(test, backend="sparse")
+    b = loc.kneighbors(test, backend="blas")
+    c = loc.kneighbors(test, backend="brute")
+    np.testing.assert_array_equal(a.rows, c.rows)
+    np.testing.assert_array_equal(b.rows, c.rows)
+    np.testing.assert_allclose(a.distances, c.distances, rtol=1e-7)
+
+
+def test_ties_go_to_the_first_row() -> None:
+    rssi = [[-60, -70], [-50, -50], [-60, -70], [-60, -70], [-80, np.nan]]
+    loc = KNNLocalizer(k=1, calibrate=False).fit(table(rssi, np.arange(15).reshape(5, 3)))
+    q = {"aa:00:00:00:00:00": -60, "aa:00:00:00:00:01": -70}
+    for be in ("sparse", "blas", "brute"):
+        assert loc.kneighbors([q], backend=be).rows.tolist() == [[0]]
+        assert loc.kneighbors([q], k=2, backend=be).rows.tolist() == [[0, 2]]
+    est = loc.predict_one(q)
+    assert est.neighbours[0].fingerprint_id == 100 and est.neighbours[0].signal_distance == 0
+    np.testing.assert_array_equal(est.position, [0, 1, 2])
+
+
+def test_position_weights_and_votes() -> None:
+    rssi = [[-40, np.nan], [-42, np.nan], [-44, np.nan], [np.nan, -40]]
+    pos = [[0, 0, 0], [2, 0, 0], [10, 0, 4], [50, 50, 0]]
+    floors, blds = [0, 0, 1, 2], [0, 0, 0, 1]
+    t = table(rssi, pos, floors, blds)
+    q = {"AA:00:00:00:00:00": -40}  # case-insensitive BSSIDs
+    uni = KNNLocalizer(k=3, calibrate=False).fit(t).predict_one(q)
+    np.testing.assert_allclose(uni.position, [4, 0, 4 / 3])
+    assert uni.floor == 0 and uni.building == 0
+    assert [n.weight for n in uni.neighbours] == pytest.approx([1 / 3] * 3)
+    dist = KNNLocalizer(k=3, weights="distance", calibrate=False).fit(t).predict_one(
+        {"aa:00:00:00:00:00": -41})
+    w = np.array([1, 1, 1 / 3])  # signal distances 1, 1, 3
+    np.testing.assert_allclose(dist.position[0], (w * [0, 2, 10]).sum() / w.sum())
+    restricted = KNNLocalizer(k=3, restrict_to_vote=True, calibrate=False).fit(t).predict_one(q)
+    np.testing.assert_allclose(restricted.position, [1, 0, 0])  # floor-1 neighbour left out
+
+
+def test_unknown_and_ignored_aps() -> None:
+    t = table([[-40, np.nan], [np.nan, -60]], [[0, 0, 0], [5, 0, 0]])
+    loc = KNNLocalizer(k=1, calibrate=False).fit(t)
+    est = loc.predict_one({"ff:ff:ff:ff:ff:ff": -50})
+    assert not est.known and np.isnan(est.position).all() and "no access point" in est.reason
+    assert loc.predict([{"ff:ff:ff:ff:ff:ff": -50}])[0].known is False
+    a = loc.predict_one({"aa:00:00:00:00:01": -61, "ff:ff:ff:ff:ff:ff": -30})
+    b = loc.predict_one({"aa:00:00:00:00:01": -61})
+    np.testing.assert_array_equal(a.position, b.position)
+    assert a.aps_used == 1
+    # Scan objects and Reading lists are accepted
+    s = Scan(0.0, (Reading("aa:00:00:00:00:01", -61.0),))
+    np.testing.assert_array_equal(loc.predict_one(s).position, b.position)
+    np.testing.assert_array_equal(loc.predict([list(s.readings)])[0].position, b.position)
+
+
+def test_bad_input() -> None:
+    t = table([[-40, np.nan], [np.nan, -60]], [[0, 0, 0], [5, 0, 0]])
+    loc = KNNLocalizer(k=1, calibrate=False)
+    with pytest.raises(ConfigError, match="not fitted"):
+        loc.predict_one({"aa:00:00:00:00:00": -40})
+    loc.fit(t)
+    with pytest.raises(InputError, match="duplicate BSSID") as exc:
+        loc.predict_one([("aa:00:00:00:00:00", -40), ("AA:00:00:00:00:00", -41)])
+    assert exc.value.field == "aa:00:00:00:00:00"
+    for bad in (float("nan"), 12.0, -500.0, "loud"):
+        with pytest.raises(InputError):
+            loc.predict_one({"aa:00:00:00:00:00": bad})
+    with pytest.raises(InputError, match="scan 1"):
+        loc.predict([{"aa:00:00:00:00:00": -40}, {"aa:00:00:00:00:00": float("nan")}])
+    with pytest.raises(ConfigError, match="larger than the database"):
+        KNNLocalizer(k=3).fit(t)
+    with pytest.raises(EmptyDatabaseError):
+        KNNLocalizer().fit(t.subset(np.zeros(2, bool)))
+    with pytest.raises(EmptyDatabaseError):
+        KNNLocalizer().fit(table([[np.nan, np.nan]], [[0, 0, 0]]))
+    for params in ({"k": 0}, {"p": 0.5}, {"weights": "gaussian"}, {"backend": "gpu"},
+                   {"backend": "blas", "p": 1.0}, {"transform": "log"}, {"fill": float("nan")}):
+        with pytest.raises(ConfigError):
+            KNNLocalizer(**params).fit(t)
+    with pytest.raises(InputError, match="out of range"):
+        KNNLocalizer().fit(table([[-40, 30]], [[0, 0, 0]]))
+
+
+def test_uji_reference_1nn_and_best(uji) -> None:
+    """README: 1-NN, +100 -> -105, Euclidean: mean 2-D 9.85 m, building 99.55 %, floor 89.74 %."""
+    train, test = uji
+    a = KNNLocalizer(k=1, fill=-105, calibrate=False).fit(train).predict_arrays(test)
+    e = np.linalg.norm(a["positions"][:, :2] - test.positions[:, :2], axis=1)
+    assert e.mean() == pytest.approx(9.85, abs=0.05)
+    assert (a["buildings"] == test.buildings).mean() == pytest.approx(0.9955, abs=0.0005)
+    assert (a["floors"] == test.floors).mean() == pytest.approx(0.8974, abs=0.0005)
+    best = best_localizer().fit(train).predict_arrays(test)
+    eb = np.linalg.norm(best["positions"][:, :2] - test.positions[:, :2], axis=1)
+    assert eb.mean() < e.mean() - 0.8
+    assert (best["floors"] == test.floors).mean() > 0.90
+    # calibrated radius: the fraction of held-out errors inside is near the nominal 68 %
+    inside = (eb <= best["uncertainty_m"]).mean()
+    assert 0.6 <= inside <= 0.85, inside
+    assert paper_localizer().get_params()["fill"] == -100.0
