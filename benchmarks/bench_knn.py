@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['latency_ratio_sklearn']:.1f}x", f"{r['latency_ratio_faiss']:.1f}x",
                   f"{T['ours']:.0f}", f"{T['sklearn']:.0f}", f"{T['faiss']:.0f}",
                   f"{r['throughput_ratio_sklearn']:.1f}x", f"{r['throughput_ratio_faiss']:.1f}x")
-    Console().print(t)
+    Console(width=200).print(t)
     if args.json:
         print(json.dumps({"results": results}, indent=2))
     return 0

@@ -144,3 +144,16 @@ def test_written_scenario_folder_is_read(tmp_path):
     assert np.all(np.floor((train.times - train.times[0]) / 30.0) % 2 == 0)
     res = ageing_study(tmp_path, AgeingConfig(k=1, fill=-100.0))
     assert [m.month for m in res.months] == [0, 3]
+
+
+def test_cli_simulated_days(tmp_path, capsys):
+    code = main(["ageing", "--simulated", "0,10", "--k", "3", "--fill", "-100", "--cell", "4", "--json",
+                 "--report", str(tmp_path / "sim")])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["unit"] == "day" and [m["month"] for m in out["months"]] == [0, 10]
+    assert out["months"][1]["fixed_p75"] > out["months"][0]["fixed_p75"]
+    assert (tmp_path / "sim" / "ageing.png").exists() and (tmp_path / "sim" / "config.json").exists()
+    assert main(["ageing", str(tmp_path), "--simulated", "0,1"]) == 2  # both inputs: refused
+    assert main(["ageing", "--simulated", "0,x"]) == 2
+    assert "expected comma-separated days" in capsys.readouterr().err

@@ -55,7 +55,7 @@ async def test_malformed_wrong_types_and_empty(data_dir, site):
         h = {"content-type": "application/json"}
         _clear(await c.post(LOCATE, content=b'{"readings": [', headers=h), 400, "malformed JSON")
         _clear(await c.post(LOCATE, content=b"", headers=h), 400, "empty")
-        _clear(await c.post(LOCATE, json={"readings": "loud"}), 422, "readings", "list")
+        _clear(await c.post(LOCATE, json={"readings": "loud"}), 422, "readings", "array")
         _clear(await c.post(LOCATE, json={"readings": [{"bssid": "aa:bb:cc:dd:ee:ff", "rssi": "strong"}]}), 422, "rssi")
         _clear(await c.post(LOCATE, json={"readings": [{"bssid": "not-a-mac", "rssi": -50}]}), 422, "bssid")
         _clear(await c.post(LOCATE, json={"readings": [{"bssid": "aa:bb:cc:dd:ee:ff", "rssi": 12}]}), 422, "rssi")

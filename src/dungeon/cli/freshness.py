@@ -82,15 +82,20 @@ def health(
               f" floor hit {_fmt(s['floor_hit_rate'], 3)}")
     ch = rep.changed_aps()
     t = Table(title=f"Changed access points ({len(ch)})")
-    for c in ("BSSID", "SSID", "status", "pairs", "both", "shift dB", "old dBm", "new dBm"):
-        t.add_column(c)
+    t.add_column("BSSID", no_wrap=True, min_width=17)
+    t.add_column("SSID", overflow="fold")
+    t.add_column("status", no_wrap=True)
+    for c in ("pairs", "both", "shift dB", "old dBm", "new dBm"):
+        t.add_column(c, justify="right")
     for a in ch[:50]:
         t.add_row(a.bssid, a.ssid, a.status, str(a.pairs), str(a.both), _fmt(a.shift_db, 1),
                   _fmt(a.old_mean_dbm, 1), _fmt(a.new_mean_dbm, 1))
     out.print(t)
     t = Table(title="Areas to re-survey first")
-    for c in ("rank", "area", "scans", "expected m", "p75 m", "age days"):
-        t.add_column(c)
+    t.add_column("rank", justify="right")
+    t.add_column("area", no_wrap=True)
+    for c in ("scans", "expected m", "p75 m", "age days"):
+        t.add_column(c, justify="right")
     for a in rep.ranked_areas()[:top]:
         t.add_row(str(a.rank), a.label, str(a.scans), _fmt(a.expected_m), _fmt(a.p75_m), _fmt(a.age_days, 1))
     out.print(t)
@@ -98,7 +103,7 @@ def health(
 
 
 def ageing(
-    data: Path = typer.Argument(..., help="UJI long-term dataset folder (its root or db/)."),
+    data: Optional[Path] = typer.Argument(None, help="UJI long-term dataset folder (its root or db/), or a simulated scenario folder."),
     budget: float = typer.Option(0.2, "--budget", help="Fraction of a month's training fingerprints re-collected, in (0, 1]."),
     report: Optional[Path] = typer.Option(None, "--report", help="Report folder (default: dungeon-reports/ageing/<time>)."),
     radius: float = typer.Option(1.0, "--radius", help="Merge: a new fingerprint supersedes older ones within this (m)."),
@@ -107,11 +112,14 @@ def ageing(
     correct: bool = typer.Option(True, "--correct/--no-correct", help="Apply the per-AP shifts the re-collection reveals to the kept old fingerprints."),
     k: int = typer.Option(9, "--k", help="Neighbours of the k-NN (protocol: 9)."),
     fill: float = typer.Option(-105.0, "--fill", help="dBm for a missing reading (protocol: -105)."),
+    simulated: Optional[str] = typer.Option(None, "--simulated", help="Instead of DATA: simulate these days from the radio model, e.g. 0,1,2,10,20."),
+    seed: int = typer.Option(7, "--seed", help="Simulator seed (with --simulated)."),
     as_json: bool = JsonOpt,
 ) -> None:
     """Fixed vs refreshed vs same-month map error, month by month (UJI long-term protocol).
 
     DATA may also be a folder written by `dungeon simulate` (simulate_scenario): periods are days.
+    With --simulated the days come from the simulator's radio model directly (no files, seconds).
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
@@ -120,13 +128,35 @@ def ageing(
 
     cfg = AgeingConfig(budget=budget, cell_m=cell, correct=correct, k=k, fill=fill, policy=MergePolicy(
         radius_m=radius, min_age_gap_s=1e15 if keep_old else 86400.0, max_radius_m=max(10.0, radius))).validate()
+    from dungeon.errors import ConfigError
+
+    if (data is None) == (simulated is None):
+        raise ConfigError("give either DATA (a dataset folder) or --simulated DAYS", field="data")
+    days: list[int] = []
+    if simulated is not None:
+        try:
+            days = sorted({int(x) for x in simulated.split(",") if x.strip()})
+        except ValueError:
+            raise ConfigError(f"--simulated {simulated!r}: expected comma-separated days, e.g. 0,1,2,10",
+                              field="simulated") from None
+        if len(days) < 2 or days[0] < 0:
+            raise ConfigError("--simulated needs at least two non-negative days", field="simulated")
     with Progress(TextColumn("ageing study"), BarColumn(), MofNCompleteColumn(), console=console,
                   transient=True) as bar:
         task = bar.add_task("months", total=None)
-        res = ageing_study(data, cfg, progress=lambda i, n: bar.update(task, completed=i, total=n))
+        tick = lambda i, n: bar.update(task, completed=i, total=n)  # noqa: E731
+        if simulated is not None:
+            from dungeon.freshness.ageing import AgeingResult, run_ageing
+            from dungeon.freshness.simulated import simulated_periods
+
+            res = AgeingResult(run_ageing(simulated_periods(seed=seed, days=days), cfg, tick), cfg,
+                               source=f"simulated seed {seed}", unit="day")
+        else:
+            res = ageing_study(data, cfg, progress=tick)
     folder = report if report is not None else _run_folder(Path("dungeon-reports") / "ageing")
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "config.json").write_text(json.dumps({"data": str(data), "config": d_config(cfg)}, indent=2))
+    (folder / "config.json").write_text(json.dumps(
+        {"data": str(data) if data else None, "simulated": simulated, "seed": seed, "config": d_config(cfg)}, indent=2))
     d = res.to_dict()
     plot = plot_ageing(res, folder / "ageing.png")
     (folder / "ageing.json").write_text(json.dumps(d, indent=2))
@@ -139,7 +169,7 @@ def ageing(
         print_json(d)
         return
     t = Table(title=f"Ageing ({res.source}): 75th percentile 2-D error (m)")
-    for c in (res.unit, "fixed", "refreshed", "same month", "re-collected", "floor hit (fixed)"):
+    for c in (res.unit, "fixed", "refreshed", f"same {res.unit}", "re-collected", "floor hit (fixed)"):
         t.add_column(c, justify="right")
     for m in res.months:
         t.add_row(str(m.month), f"{m.fixed_p75:.2f}", f"{m.refreshed_p75:.2f}", f"{m.same_month_p75:.2f}",

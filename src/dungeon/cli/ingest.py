@@ -99,6 +99,8 @@ def register(app: typer.Typer) -> None:
         t.add_row("pairing error median (m)", _fmt(st["bound_m_median"]), _fmt(bl["error_m_median"]))
         t.add_row("pairing error max (m)", _fmt(st["bound_m_max"]), _fmt(bl["error_m_max"]))
         out.print(t)
+        for w in res.stats.get("warnings", []):
+            console.print(f"[yellow]warning:[/] {w}", highlight=False)
         out.print(f"clock offset {ck['offset_s']:+.2f} s ({ck['method']}, +-{_fmt(ck['uncertainty_s'])} s){' ' + ck['note'] if ck['note'] else ''}")
         out.print(f"{res.fingerprints} fingerprints, {res.access_points} access points; "
                   f"{st['outside_trajectory']} windows outside the camera range, {st['refused_gap']} across gaps")
@@ -133,6 +135,10 @@ def register(app: typer.Typer) -> None:
         if json_out:
             print_json(d)
             return
+        dropped = (res.stats.get("meta") or {}).get("dropped") or {}
+        if any(dropped.values()):
+            console.print("[yellow]warning:[/] skipped " + ", ".join(f"{v} scans ({k.replace('_', ' ')})" for k, v in dropped.items() if v),
+                          highlight=False)
         out.print(f"imported {res.fingerprints} fingerprints, {res.access_points} access points from {path} ({f}) "
                   f"as {len(res.survey_ids)} survey(s) into site {site!r}; published version {res.version} "
                   f"({d['seconds']:.1f} s)")

@@ -124,7 +124,7 @@ def _realism(seed: int, json_out: bool) -> None:
     from dungeon.simulate.realism import compare, realism_table
 
     with console.status("simulating a 30-minute survey and test walks (WiFi only)..."):
-        res = compare(shared_data_dir(), seed=seed)
+        res = compare(shared_data_dir(), seeds=(seed, seed + 1, seed + 2, seed + 3))
     if json_out:
         print_json(res)
         return

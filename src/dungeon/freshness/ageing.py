@@ -177,12 +177,14 @@ def choose_refresh(
 
 
 def correct_old(old: FingerprintTable, fresh: FingerprintTable, min_db: float = 2.0,
-                params: ChangeParams | None = None) -> FingerprintTable:
+                params: ChangeParams | None = None, min_pairs: int = 10,
+                min_agreement: float = 0.8) -> FingerprintTable:
     """``old`` with each AP's change (seen by ``fresh``, co-located pairs) applied everywhere.
 
-    An AP's median shift is added to all old readings of it when at least ``min_db`` in size with
-    enough pairs (transmit power changes act on the whole field); an AP that disappeared is
-    removed from the old fingerprints. Moved APs are left alone (no single offset fits).
+    An AP's median shift is added to all old readings of it when at least ``min_db`` in size,
+    seen in at least ``min_pairs`` pairs of which ``min_agreement`` agree in sign (a transmit
+    power change acts on the whole field; a local change does not pass the test); an AP that
+    disappeared is removed from the old fingerprints. Moved APs are left alone.
     """
     from dungeon.freshness.changes import ap_changes
 
@@ -195,7 +197,8 @@ def correct_old(old: FingerprintTable, fresh: FingerprintTable, min_db: float = 
             continue
         if a.status == "disappeared":
             rssi[:, j] = np.nan
-        elif a.status in ("shifted", "stable") and a.shift_db is not None and abs(a.shift_db) >= min_db:
+        elif (a.status in ("shifted", "stable") and a.shift_db is not None and abs(a.shift_db) >= min_db
+              and a.both >= min_pairs and (a.agreement or 0.0) >= min_agreement):
             rssi[:, j] = np.clip(rssi[:, j] + a.shift_db, -120.0, 0.0)
     out = old.subset(np.arange(len(old)))
     out.rssi = rssi

@@ -75,6 +75,7 @@ class APChange:
     new_only: int
     shift_db: float | None  # median (new - old) over `both`
     abs_shift_db: float | None  # median |new - old| over `both`
+    agreement: float | None  # fraction of `both` pairs whose difference has the median's sign
     old_mean_dbm: float | None
     new_mean_dbm: float | None
 
@@ -115,7 +116,7 @@ class ChangeReport:
 
     aps: list[APChange]
     areas: list[Area]
-    residuals: np.ndarray  # (M,) 2-D error of each new scan
+    residuals: np.ndarray  # (M,) 2-D error of each new scan the site could localize
     floor_hits: np.ndarray  # (M,) bool
     positions: np.ndarray  # (M, 3) the new scans' true positions
     estimates: np.ndarray  # (M, 3) where the site put them
@@ -174,6 +175,8 @@ def ap_changes(site: FingerprintTable, new: FingerprintTable, params: ChangePara
             warnings.simplefilter("ignore", RuntimeWarning)
             shift = np.nanmedian(diff, axis=0) if len(diff) else np.full(len(bssids), np.nan)
             abs_shift = np.nanmedian(np.abs(diff), axis=0) if len(diff) else np.full(len(bssids), np.nan)
+            same_sign = (np.sign(diff) == np.sign(shift)[None, :]) & (diff != 0)
+            agree = same_sign.sum(axis=0) / np.maximum(n_both, 1) if len(diff) else np.zeros(len(bssids))
             old_mean = np.nanmean(old, axis=0) if len(old) else np.full(len(bssids), np.nan)
             new_mean = np.nanmean(cur, axis=0) if len(cur) else np.full(len(bssids), np.nan)
     site_heard = set(np.asarray(site.bssids)[(~np.isnan(site.rssi)).any(axis=0)]) if len(site) else set()
@@ -198,7 +201,8 @@ def ap_changes(site: FingerprintTable, new: FingerprintTable, params: ChangePara
         out.append(APChange(
             bssid=b, ssid=ssids.get(b, ""), status=status, pairs=int((old_h[:, j] | new_h[:, j]).sum()),
             both=bo, old_only=o - bo, new_only=new_only,
-            shift_db=_f(shift[j]), abs_shift_db=_f(abs_shift[j]), old_mean_dbm=_f(old_mean[j]), new_mean_dbm=_f(new_mean[j]),
+            shift_db=_f(shift[j]), abs_shift_db=_f(abs_shift[j]),
+            agreement=_f(agree[j]) if bo else None, old_mean_dbm=_f(old_mean[j]), new_mean_dbm=_f(new_mean[j]),
         ))
     return out, int(len(ni))
 
@@ -277,10 +281,12 @@ def detect_changes(
     aps, npairs = ap_changes(site, new, p)
     located = knn_locate(site, new, k=p.k, fill=p.fill)
     res = errors_2d(located, new)
+    ok = np.isfinite(res)  # scans hearing no AP the site knows stay "unknown"
     hits = located.floors == new.floors
-    areas = area_errors(site, new.positions, new.floors, res, hits, p,
+    areas = area_errors(site, new.positions[ok], new.floors[ok], res[ok], hits[ok], p,
                         reference_time=float(np.nanmax(new.times)) if np.isfinite(new.times).any() else None)
-    return _report(aps, areas, res, hits, new.positions, located.positions, npairs, p, mode="survey")
+    return _report(aps, areas, res[ok], hits[ok], new.positions[ok], located.positions[ok], npairs, p,
+                   mode="survey", unknown=int((~ok).sum()))
 
 
 def self_check(site: FingerprintTable, params: ChangeParams | None = None, window_s: float = 30.0) -> ChangeReport:
@@ -294,15 +300,18 @@ def self_check(site: FingerprintTable, params: ChangeParams | None = None, windo
         raise EmptyDatabaseError("the site needs at least two fingerprints for a self-check")
     located = knn_locate(site, site, k=min(p.k, len(site) - 1), fill=p.fill, exclude_within_s=window_s)
     res = errors_2d(located, site)
+    ok = np.isfinite(res)
     hits = located.floors == site.floors
-    areas = area_errors(site, site.positions, site.floors, res, hits, p)
-    return _report([], areas, res, hits, site.positions, located.positions, 0, p, mode="self-check")
+    areas = area_errors(site, site.positions[ok], site.floors[ok], res[ok], hits[ok], p)
+    return _report([], areas, res[ok], hits[ok], site.positions[ok], located.positions[ok], 0, p,
+                   mode="self-check", unknown=int((~ok).sum()))
 
 
-def _report(aps, areas, res, hits, pos, est, npairs, p, mode) -> ChangeReport:
+def _report(aps, areas, res, hits, pos, est, npairs, p, mode, unknown=0) -> ChangeReport:
     summary = {
         "mode": mode,
         "scans": int(len(res)),
+        "unknown": int(unknown),
         "pairs": int(npairs),
         "median_m": _f(np.median(res)) if len(res) else None,
         "p75_m": _f(np.percentile(res, 75)) if len(res) else None,

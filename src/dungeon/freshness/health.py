@@ -128,7 +128,10 @@ def plot_heatmap(report: ChangeReport, site: FingerprintTable, path: Path,
 
     plans = plans or {}
     floors = sorted({a.floor for a in report.areas}) or [0]
-    fig, axes = plt.subplots(1, len(floors), figsize=(6.5 * len(floors), 6), squeeze=False)
+    xs = [v for a in report.areas for v in (a.x0, a.x1)] or [0.0, 1.0]
+    ys = [v for a in report.areas for v in (a.y0, a.y1)] or [0.0, 1.0]
+    aspect = float(np.clip((max(ys) - min(ys)) / max(max(xs) - min(xs), 1e-6), 0.35, 1.6))
+    fig, axes = plt.subplots(1, len(floors), figsize=(7.5 * len(floors), 1.2 + 6.0 * aspect), squeeze=False)
     checked = [a.expected_m for a in report.areas if a.expected_m is not None]
     vmax = max(checked) if checked else 1.0
     cmap = plt.get_cmap("RdYlGn_r")

@@ -45,6 +45,14 @@ class SignalTransform:
             raise ConfigError(f"fill {self.fill!r} out of range: expected a dBm value below 0",
                               field="fill")
 
+    def apply_heard(self, x: np.ndarray) -> np.ndarray:
+        """Like :meth:`apply` for values that are all heard (no NaN)."""
+        if self.kind == "dbm":
+            return x - self.fill
+        if self.kind == "exponential":
+            return np.expm1((np.maximum(x, self.fill) - self.fill) / self.alpha)
+        return ((np.maximum(x, self.fill) - self.fill) / -self.fill) ** self.beta
+
     def apply(self, rssi: np.ndarray) -> np.ndarray:
         """dBm (NaN = not heard) -> shifted representation (float64, 0 = not heard)."""
         r = np.asarray(rssi, dtype=np.float64)
@@ -64,6 +72,7 @@ class ApVocabulary:
     """The database's access points: BSSID (case-insensitive) -> column index."""
 
     __slots__ = ("bssids", "index")
+    _encode_dict: Any
 
     def __init__(self, bssids: Iterable[str]) -> None:
         self.bssids = [str(b).strip().lower() for b in bssids]
@@ -87,6 +96,10 @@ class ApVocabulary:
         Accepts a mapping BSSID -> dBm, a :class:`Scan`, or pairs / :class:`Reading` objects.
         Raises :class:`InputError` for duplicate BSSIDs and NaN or out-of-range RSSI.
         """
+        if type(scan) is dict:  # fast path: the common case, validated vectorially
+            fast = self._encode_dict(scan)
+            if fast is not None:
+                return fast
         items = _items(scan)
         get = self.index.get
         cols: list[int] = []
@@ -105,6 +118,28 @@ class ApVocabulary:
                 cols.append(c)
                 vals.append(v)
         return np.array(cols, dtype=np.int64), np.array(vals, dtype=np.float64), len(seen)
+
+
+def _encode_dict_impl(self: "ApVocabulary", scan: dict) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """dict BSSID -> dBm; None when a value needs the slow path (which raises the right error)."""
+    keys = [b.lower() for b in scan] if all(b.__class__ is str for b in scan) else None
+    if keys is None:
+        return None
+    try:
+        vals = np.fromiter(scan.values(), dtype=np.float64, count=len(scan))
+    except (TypeError, ValueError):
+        return None
+    if not ((vals >= RSSI_MIN) & (vals <= RSSI_MAX)).all() or len(set(keys)) != len(keys):
+        return None
+    get = self.index.get
+    cols = np.fromiter((get(k, -1) for k in keys), dtype=np.int64, count=len(keys))
+    known = cols >= 0
+    if not known.all():
+        return cols[known], vals[known], len(keys)
+    return cols, vals, len(keys)
+
+
+ApVocabulary._encode_dict = _encode_dict_impl  # type: ignore[attr-defined]
 
 
 def _items(scan: Any) -> list[tuple[str, float]]:

@@ -33,6 +33,8 @@ from dungeon.types import FingerprintTable
 
 BACKENDS = ("auto", "sparse", "blas", "brute")
 _CHUNK = 256  # queries per dense block in batch backends
+_DENSE_GATHER_MAX = 60_000  # single query: gather whole columns when N * APs heard is below this
+SPREAD_M = 5  # neighbours whose spread feeds the uncertainty (== uncertainty.SPREAD_NEIGHBOURS)
 
 
 @dataclass(slots=True)
@@ -150,6 +152,14 @@ class KNNLocalizer:
         self.col_rows_ = nz_cols.astype(np.intp)
         self.col_vals_ = X.T[nz_rows, nz_cols]
         self.col_pow_ = _pow(self.col_vals_, self.p)
+        self.col_len_ = np.diff(self.col_ptr_)
+        self.XT_ = np.ascontiguousarray(X.T) if len(X) <= 8192 else None
+        import scipy.sparse as sp
+
+        # the same column-compressed arrays, seen as X^T in CSR form (A x N) for batch products
+        self.XTs_ = sp.csr_matrix((self.col_vals_, self.col_rows_, self.col_ptr_),
+                                  shape=(X.shape[1], X.shape[0]))
+        self.arange_ = np.arange(len(self.col_rows_) + 1, dtype=np.intp)
         self.positions_ = np.asarray(table.positions, dtype=np.float64)[rows]
         self.floors_ = np.asarray(table.floors, dtype=np.int64)[rows]
         self.buildings_ = np.asarray(table.buildings, dtype=np.int64)[rows]
@@ -176,10 +186,11 @@ class KNNLocalizer:
     def _encode_scan(self, scan: Any) -> tuple[np.ndarray, np.ndarray]:
         """(columns, shifted values) of the known APs a scan heard (validated)."""
         cols, dbm, _ = self.vocabulary_.encode(scan)
-        vals = self.transform_.apply(dbm)
-        keep = vals != 0
-        if not keep.all():
-            cols, vals = cols[keep], vals[keep]
+        vals = self.transform_.apply_heard(dbm)
+        if self.transform != "dbm" or (vals == 0).any():
+            keep = vals != 0
+            if not keep.all():
+                cols, vals = cols[keep], vals[keep]
         return cols, vals
 
     def _encode_table(self, table: FingerprintTable) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -190,11 +201,11 @@ class KNNLocalizer:
         r = table.rssi[:, known]
         v = self.transform_.apply(r)
         cmap = cols[known]
-        out = []
-        for row in v:
-            nz = np.flatnonzero(row)
-            out.append((cmap[nz], row[nz]))
-        return out
+        r_idx, c_idx = np.nonzero(v)
+        counts = np.bincount(r_idx, minlength=len(v))
+        cs = np.split(cmap[c_idx], np.cumsum(counts)[:-1])
+        vs = np.split(v[r_idx, c_idx], np.cumsum(counts)[:-1])
+        return list(zip(cs, vs))
 
     def _encode_many(self, scans: Any) -> list[tuple[np.ndarray, np.ndarray]]:
         if isinstance(scans, FingerprintTable):
@@ -208,27 +219,73 @@ class KNNLocalizer:
         return out
 
     # ------------------------------------------------------------------ distances
-    def _sparse_dist(self, cols: np.ndarray, vals: np.ndarray) -> np.ndarray:
-        """p-th power distances of one encoded query to every row (reads only its columns)."""
-        ptr = self.col_ptr_
-        starts = ptr[cols]
-        lengths = ptr[cols + 1] - starts
+    def _sparse_dist(self, cols: np.ndarray, vals: np.ndarray, const: bool = True) -> np.ndarray:
+        """p-th power distances of one encoded query to every row (reads only its columns).
+
+        With ``const`` False the query's own term sum|q|^p (equal for every row) is left out.
+        """
+        starts = self.col_ptr_[cols]
+        lengths = self.col_len_[cols]
         total = int(lengths.sum())
         if total:
-            offs = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths) + np.arange(total)
+            offs = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+            offs += self._arange(total)
             rows = self.col_rows_[offs]
-            sv = np.repeat(vals, lengths)
-            xv = self.col_vals_[offs]
             if self.p == 2:
-                corr = -2.0 * sv * xv
+                corr = np.repeat(vals * -2.0, lengths)
+                corr *= self.col_vals_[offs]
             else:
-                corr = _pow(sv - xv, self.p) - _pow(sv, self.p) - self.col_pow_[offs]
+                sv = np.repeat(vals, lengths)
+                corr = _pow(sv - self.col_vals_[offs], self.p) - _pow(sv, self.p) - self.col_pow_[offs]
             d = np.bincount(rows, corr, minlength=self.n_fingerprints_)
             d += self.rowpow_
         else:
             d = self.rowpow_.copy()
-        d += _pow(vals, self.p).sum()
+        if const:
+            d += _pow(vals, self.p).sum()
         return d
+
+    def _arange(self, n: int) -> np.ndarray:
+        if len(self.arange_) < n:
+            self.arange_ = np.arange(max(n, 2 * len(self.arange_)), dtype=np.intp)
+        return self.arange_[:n]
+
+    def _sparse_block(self, enc: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """(n, N) p-th power distances of a block of queries (sparse x sparse product for p = 2)."""
+        n, N = len(enc), self.n_fingerprints_
+        if self.p == 2:
+            import scipy.sparse as sp
+
+            nq = np.fromiter((len(c) for c, _ in enc), dtype=np.int64, count=n)
+            V = np.concatenate([v for _, v in enc])
+            S = sp.csr_matrix((V, np.concatenate([c for c, _ in enc]),
+                               np.concatenate([[0], np.cumsum(nq)])), shape=(n, self.X_.shape[1]))
+            D = (S @ self.XTs_).toarray()
+            D *= -2.0
+            D += self.rowpow_[None, :]
+            D += np.bincount(np.repeat(np.arange(n), nq), V * V, minlength=n)[:, None]
+            return D
+        nq = np.fromiter((len(c) for c, _ in enc), dtype=np.int64, count=n)
+        C = np.concatenate([c for c, _ in enc])
+        V = np.concatenate([v for _, v in enc])
+        qi = np.repeat(np.arange(n, dtype=np.int64), nq)
+        starts = self.col_ptr_[C]
+        L = self.col_len_[C]
+        total = int(L.sum())
+        offs = np.repeat(starts - (np.cumsum(L) - L), L)
+        offs += self._arange(total)
+        flat = np.repeat(qi * N, L)
+        flat += self.col_rows_[offs]
+        if self.p == 2:
+            w = np.repeat(V * -2.0, L)
+            w *= self.col_vals_[offs]
+        else:
+            sv = np.repeat(V, L)
+            w = _pow(sv - self.col_vals_[offs], self.p) - _pow(sv, self.p) - self.col_pow_[offs]
+        D = np.bincount(flat, w, minlength=n * N).reshape(n, N)
+        D += self.rowpow_[None, :]
+        D += np.bincount(qi, _pow(V, self.p), minlength=n)[:, None]
+        return D
 
     def _dense_queries(self, enc: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         Q = np.zeros((len(enc), self.X_.shape[1]))
@@ -239,7 +296,7 @@ class KNNLocalizer:
     def _block_dist(self, enc: Sequence[tuple[np.ndarray, np.ndarray]], backend: str) -> np.ndarray:
         """(n, N) p-th power distances for a block of encoded queries."""
         if backend == "sparse":
-            return np.vstack([self._sparse_dist(c, v) for c, v in enc])
+            return self._sparse_block(enc)
         Q = self._dense_queries(enc)
         if backend == "blas":
             qn = np.einsum("ij,ij->i", Q, Q)
@@ -258,7 +315,7 @@ class KNNLocalizer:
             return "sparse"
         # dense GEMM pays when scans are dense relative to the vocabulary
         density = len(self.col_rows_) / max(1, self.X_.size)
-        return "blas" if density > 0.08 else "sparse"
+        return "blas" if density > 0.25 else "sparse"
 
     def kneighbors(self, scans: Any, k: int | None = None, backend: str | None = None,
                    exclude: Any = None) -> Neighbours:
@@ -276,8 +333,9 @@ class KNNLocalizer:
         dist = np.full((n, k), np.nan)
         aps = np.array([len(c) for c, _ in enc], dtype=np.int64)
         known = np.flatnonzero(aps > 0)
-        for s in range(0, len(known), _CHUNK):
-            blk = known[s:s + _CHUNK]
+        chunk = max(8, (1 << 22) // self.n_fingerprints_) if backend == "sparse" else _CHUNK
+        for s in range(0, len(known), chunk):
+            blk = known[s:s + chunk]
             D = self._block_dist([enc[i] for i in blk], backend)
             if exclude is not None:
                 for j, i in enumerate(blk):
@@ -364,23 +422,51 @@ class KNNLocalizer:
                         float(a["uncertainty_m"][i]), neigh, int(nb.aps_used[i]))
 
     def predict_one(self, scan: Any) -> Estimate:
-        """One scan, sparse fast path."""
-        self._fitted()
+        """One scan: sparse fast path (reads only the columns of the APs it heard)."""
+        if not hasattr(self, "X_"):
+            self._fitted()
         cols, vals = self._encode_scan(scan)
-        if len(cols) == 0:
+        h = len(cols)
+        if h == 0:
             return Estimate.unknown("no access point of the scan is in the database", 0)
-        m = self._search_k()
-        d = self._sparse_dist(cols, vals)
-        if m == 1:
-            r = np.array([int(np.argmin(d))])
+        N = self.n_fingerprints_
+        if self.p == 2 and self.XT_ is not None and N * h <= _DENSE_GATHER_MAX:
+            d = vals @ self.XT_[cols]  # small database: gather whole columns, one GEMV
+            d *= -2.0
+            d += self.rowpow_
         else:
-            r = _topk(d[None, :], m)[0]
-        nb = Neighbours(r[None, :], _root(d[r], self.p)[None, :], np.array([len(cols)]))
-        a = self._estimate_arrays(nb, self.k)
-        a["neighbours"] = nb
-        a["uncertainty_m"] = (self.uncertainty_.predict(self, nb, a["positions"])
-                              if self.uncertainty_ is not None else np.array([np.nan]))
-        return self._make_estimate(a, 0)
+            d = self._sparse_dist(cols, vals, const=False)
+        const = float(_pow(vals, self.p).sum())
+        m = self._search_k()
+        k = self.k
+        if m == 1:
+            r = [int(d.argmin())]
+        else:
+            r = _topk(d[None, :], m)[0].tolist()
+        dist = _root(d[r] + const, self.p).tolist()
+        if k == 1:
+            i = r[0]
+            pos = self.positions_[i].copy()
+            floor, bld = int(self.floors_[i]), int(self.buildings_[i])
+            neigh = (Neighbour(int(self.ids_[i]), dist[0], 1.0),)
+        else:
+            rk, dk = r[:k], dist[:k]
+            w = [1.0] * k if self.weights == "uniform" else [1.0 / max(x, 1e-9) for x in dk]
+            blds = self.buildings_[rk].tolist()
+            floors = self.floors_[rk].tolist()
+            bld = _vote1(blds, w)
+            floor = _vote1(floors, [wi if b == bld else 0.0 for wi, b in zip(w, blds)])
+            ww = w
+            if self.restrict_to_vote:
+                ww = [wi if (b == bld and f == floor) else 0.0 for wi, b, f in zip(w, blds, floors)]
+            tw = sum(ww)
+            pos = (np.asarray(ww) @ self.positions_[rk]) / tw
+            sw = sum(w)
+            neigh = tuple(Neighbour(int(self.ids_[i]), di, wi / sw) for i, di, wi in zip(rk, dk, w))
+        unc = float("nan")
+        if self.uncertainty_ is not None:
+            unc = self.uncertainty_.radius_one(self.positions_[r[:SPREAD_M]], pos)
+        return Estimate(True, pos, floor, bld, unc, neigh, h)
 
 
 # ---------------------------------------------------------------------- helpers
@@ -418,6 +504,18 @@ def _topk(D: np.ndarray, k: int) -> np.ndarray:
         cand = np.flatnonzero(D[i] <= kth[i])
         out[i] = cand[np.argsort(D[i, cand], kind="stable")[:k]]
     return out
+
+
+def _vote1(labels: list[int], w: list[float]) -> int:
+    """Weighted majority of one neighbour list; ties to the earliest (nearest) neighbour."""
+    score: dict[int, float] = {}
+    for lab, wi in zip(labels, w):
+        score[lab] = score.get(lab, 0.0) + wi
+    best = max(score.values())
+    for lab in labels:
+        if score[lab] >= best * (1 - 1e-12):
+            return lab
+    return labels[0]
 
 
 def _vote(labels: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -13,10 +13,12 @@ Model (per horizontal axis, state ``[x, y, vx, vy]`` in the site frame):
   ``uncertainty_m / sqrt(-2 ln(1 - quantile))``; a missing uncertainty uses
   ``default_uncertainty_m``.
 - **Outliers** are gated by the squared Mahalanobis distance ``d2`` of the innovation against
-  the chi-square quantile ``gate_chi2`` (2 dof; 13.8 = 99.9 %). A rejected fix leaves the state as
-  predicted. Fixes inside the gate but beyond ``robust_chi2`` (4.6 = 90 %) have their noise scaled
-  by ``d2 / robust_chi2`` (a Huber-like weight): k-NN errors are heavy-tailed, and a confident
-  wrong fix otherwise drags the track (and its velocity) away. After ``max_rejections`` rejections in a row the track is considered lost and is
+  ``gate_chi2`` (default 25, the 2-dof chi-square quantile 1 - 4e-6: only wild jumps). A rejected
+  fix leaves the state as predicted. Fixes inside the gate but beyond ``robust_chi2`` (default 2,
+  about the 63 % quantile) have their noise scaled by ``d2 / robust_chi2`` (a Huber-like weight):
+  k-NN errors are heavy-tailed and the localizer's radius is overconfident exactly when it is
+  wrong. Measured on held-out walks, this soft weighting beats a tight hard gate (13.8 = 99.9 %):
+  a hard gate, once a wrong fix slipped through, rejected the correct fixes that followed. After ``max_rejections`` rejections in a row the track is considered lost and is
   reset to the newest fix (the filter, not the world, was wrong).
 - **Gaps**: a scan more than ``max_gap_s`` after the previous one resets the track (a constant
   velocity extrapolated over minutes means nothing).
@@ -49,8 +51,8 @@ class TrackerConfig:
     uncertainty_quantile: float = 0.68
     default_uncertainty_m: float = 5.0
     min_uncertainty_m: float = 0.5
-    gate_chi2: float = 13.8
-    robust_chi2: float = 4.6
+    gate_chi2: float = 25.0
+    robust_chi2: float = 2.0
     max_rejections: int = 3
     max_gap_s: float = 30.0
     floor_switch_after: int = 2

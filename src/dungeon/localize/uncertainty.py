@@ -64,6 +64,12 @@ class UncertaintyModel:
         out[ok] = np.interp(s[ok], self.centres, self.radii)
         return out
 
+    def radius_one(self, neighbour_positions: np.ndarray, position: np.ndarray) -> float:
+        """Radius for one estimate from its (up to SPREAD_NEIGHBOURS) nearest fingerprints."""
+        dx = neighbour_positions[:, :2] - position[:2]
+        s = float(np.median(np.sqrt((dx * dx).sum(axis=1))))
+        return float(np.interp(s, self.centres, self.radii))
+
     @staticmethod
     def from_errors(scores: np.ndarray, errors: np.ndarray, coverage: float) -> "UncertaintyModel":
         """Fit the binned quantile map from (score, error) pairs."""

@@ -6,10 +6,10 @@ Decisions (documented here because the service and the alignment rely on them):
   by the mapping stage; ``frame="site"`` takes site-frame points (z up) instead, and an optional
   4x4 ``transform`` (own -> site) is applied after the conversion to z up. Plans are always drawn
   in the site frame's (x, y).
-- Floors: a histogram of point heights has one strong peak per horizontal surface (floors and
-  ceilings). Peaks closer than ``slab_m`` merge, the highest of a cluster wins (the floor above a
-  ceiling slab), a new floor needs ``min_storey_m`` above the previous one, and a candidate must
-  have wall points in its band (a top ceiling has nothing above it).
+- Floors: a histogram of point heights has one strong peak per horizontal surface (floors,
+  ceilings, large table tops). A peak is floor-like when points rise right above it and not right
+  below it (a ceiling is the reverse: walls below, the slab above). Floors are the floor-like
+  peaks at least ``min_storey_m`` apart whose band holds wall points.
 - Raster: ``px_per_m`` pixels a metre. A pixel is a wall when at least ``min_points`` band points
   fall in it. The world-to-pixel transform is a 2x3 affine ``A`` with
   ``[col, row] = A @ [x, y, 1]`` in continuous pixel coordinates (pixel ``(c, r)`` covers
@@ -109,7 +109,7 @@ def floor_levels(
     z: np.ndarray,
     *,
     bin_m: float = 0.05,
-    slab_m: float = 1.0,
+    slab_m: float = 0.5,  # thinnest floor slab expected
     min_storey_m: float = 2.2,
     band: tuple[float, float] = (0.3, 1.8),
     min_peak_frac: float = 0.15,
@@ -125,28 +125,25 @@ def floor_levels(
     hist, edges = np.histogram(z, bins=nb, range=(lo, lo + nb * bin_m))
     centres = 0.5 * (edges[:-1] + edges[1:])
     h = np.convolve(hist, np.ones(3) / 3.0, mode="same")
-    peak = (h >= np.roll(h, 1)) & (h >= np.roll(h, -1)) & (h >= min_peak_frac * h.max()) & (h > 0)
+    # a surface peak stands well above the wall background (walls spread evenly over heights)
+    floor_h = max(min_peak_frac * h.max(), 3.0 * float(np.median(h[h > 0])))
+    peak = (h >= np.roll(h, 1)) & (h >= np.roll(h, -1)) & (h >= floor_h) & (h > 0)
     cand = centres[peak]
     if cand.size == 0:
         return [lo]
-    # merge peaks within one slab: keep the highest of each cluster (a floor sits above a ceiling)
-    clusters: list[list[float]] = [[float(cand[0])]]
-    for c in cand[1:]:
-        if c - clusters[-1][-1] <= slab_m:
-            clusters[-1].append(float(c))
-        else:
-            clusters.append([float(c)])
-    def band_count(level: float) -> int:
-        return int(np.count_nonzero((z >= level + band[0]) & (z <= level + band[1])))
-    # the lowest floor is the lowest peak (nothing is seen below the lowest floor)
-    levels = [clusters[0][0]]
-    ref = band_count(levels[0])
-    for cl in clusters[1:]:
-        top = cl[-1]
-        if top - levels[-1] < min_storey_m:
-            continue
-        if band_count(top) >= min_band_frac * max(ref, 1):
-            levels.append(top)
+    def count(a: float, b: float) -> int:
+        return int(np.count_nonzero((z >= a) & (z <= b)))
+
+    # a floor has walls rising right above it and nothing right below (the slab); a ceiling the reverse
+    near = max(slab_m / 2.0, 0.3)
+    floorlike = [float(c) for c in cand if count(c + 0.1, c + 0.1 + near) > 1.5 * count(c - 0.1 - near, c - 0.1)]
+    if not floorlike:
+        return [float(cand[0])]
+    levels = [floorlike[0]]
+    ref = count(levels[0] + band[0], levels[0] + band[1])
+    for c in floorlike[1:]:
+        if c - levels[-1] >= min_storey_m and count(c + band[0], c + band[1]) >= min_band_frac * max(ref, 1):
+            levels.append(c)
     return levels
 
 

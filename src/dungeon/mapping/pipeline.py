@@ -120,9 +120,12 @@ def map_source(source: Any, out: Path, config: MapConfig | None = None,
         cands = pg.loop_candidates(tracks, spans_s, cfg.graph)
         tick = progress("loop closures", len(cands))
         args = []
+        walked = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(cache.poses[:, :3, 3], axis=0), axis=1))])
         for i, j, _ in cands:
             init = invert(refs[i]) @ refs[j]
-            args.append((frags[j].cloud_path, frags[i].cloud_path, j, i, init, init[:3, 3], cfg.graph))
+            mi, mj = (windows[i].lo + windows[i].hi) // 2, (windows[j].lo + windows[j].hi) // 2
+            sigma = pg.prior_sigma(float(abs(walked[mj] - walked[mi])), cfg.graph)
+            args.append((frags[j].cloud_path, frags[i].cloud_path, j, i, init, init[:3, 3], cfg.graph, sigma))
         loops = runner.map(pg.register_pair, args, tick)
         timings["registration_s"] = time.perf_counter() - t
 
@@ -238,17 +241,28 @@ def site_cloud(frags: list[fr.Fragment], poses: list[np.ndarray], path: Path, vo
 
 
 def write_floorplan(points_arkit: np.ndarray, out: Path, px_per_m: float) -> dict:
-    """``floorplan.png`` + ``floorplan.json`` from the cloud (helper 'align''s function when present)."""
+    """``floorplan.png`` + ``floorplan.json`` from the cloud (``dungeon.mapping.floorplan`` when present).
+
+    Several floors give ``floorplan.png`` (the first) plus ``floorplan_1.png``...; the json lists
+    every floor's world-to-pixel transform (site frame = ``arkit_to_site`` of this recording).
+    """
     try:
-        from dungeon.mapping.floorplan import floorplan_from_cloud  # type: ignore[attr-defined]
+        from dungeon.mapping.floorplan import floorplan_from_cloud
     except ImportError:
-        floorplan_from_cloud = None
-    if floorplan_from_cloud is not None:
-        try:
-            return dict(floorplan_from_cloud(points_arkit, out, px_per_m=px_per_m) or {})
-        except TypeError:
-            pass
-    return simple_floorplan(points_arkit, out, px_per_m)
+        return simple_floorplan(points_arkit, out, px_per_m)
+    plans = floorplan_from_cloud(np.asarray(points_arkit, float), px_per_m=px_per_m, frame="arkit")
+    if not plans:
+        return simple_floorplan(points_arkit, out, px_per_m)
+    floors = []
+    for k, plan in enumerate(plans):
+        name = "floorplan.png" if k == 0 else f"floorplan_{k}.png"
+        tmp = out / f".{name}.tmp"
+        tmp.write_bytes(plan.to_png())
+        tmp.replace(out / name)
+        floors.append({"file": name, **plan.asset_meta()})
+    meta = {**floors[0], "floors": floors, "maker": "dungeon.mapping.floorplan.floorplan_from_cloud"}
+    _write_json(out / "floorplan.json", meta)
+    return {k: v for k, v in meta.items() if k != "floors"} | {"n_floors": len(floors)}
 
 
 def simple_floorplan(points_arkit: np.ndarray, out: Path, px_per_m: float) -> dict:

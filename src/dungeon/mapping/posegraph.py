@@ -35,6 +35,8 @@ class GraphConfig:
     reg_voxel_m: float = 0.1
     icp_distances_m: tuple[float, ...] = (0.4, 0.15)
     hypotheses: int = 4
+    prior_floor_m: float = 1.0
+    gate_sigmas: float = 3.0
     ambiguity_ratio: float = 0.9
     min_fitness: float = 0.25
     max_rmse_m: float = 0.08
@@ -195,13 +197,13 @@ def weak_directions(normals: np.ndarray, ratio: float) -> np.ndarray:
 def plane_information(src_pts: np.ndarray, tgt_nrm: np.ndarray, cfg: GraphConfig) -> tuple[np.ndarray, int]:
     """Point-to-plane information (6x6, Open3D order rx ry rz tx ty tz), weak axes unknown.
 
-    ``src_pts`` are matched source points moved into the target frame, ``tgt_nrm`` the normals
-    they match. Translation directions the normals do not constrain get zero information, so a
+    ``src_pts`` are matched source points and ``tgt_nrm`` the normals they match, both in the
+    source fragment's frame (Open3D's edge error perturbs the source side). Translation directions the normals do not constrain get zero information, so a
     slide along a corridor cannot pull the pose graph.
     """
     if len(src_pts) == 0:
         return np.zeros((6, 6)), 3
-    # n . (w x p + t) = w . (p x n) + n . t  (perturbation on the left, in the target frame)
+    # n . (w x p + t) = w . (p x n) + n . t  (perturbation in the source frame)
     j = np.concatenate([np.cross(src_pts, tgt_nrm), tgt_nrm], axis=1)
     h = j.T @ j / len(j)
     weak = weak_directions(tgt_nrm, cfg.weak_ratio)
@@ -213,9 +215,19 @@ def plane_information(src_pts: np.ndarray, tgt_nrm: np.ndarray, cfg: GraphConfig
     return info, int(len(weak))
 
 
+def prior_sigma(distance_m: float, cfg: GraphConfig) -> float:
+    """How far (m, 1 sigma) the reported relative pose of two fragments may be off after walking ``distance_m``."""
+    return max(cfg.prior_floor_m, cfg.drift_fraction * distance_m)
+
+
 def register_pair(src_path: str, tgt_path: str, src_id: int, tgt_id: int, init: np.ndarray,
-                  pivot: np.ndarray, cfg: GraphConfig) -> PairResult:
-    """Verify one loop candidate: correlative search, multi-scale point-to-plane ICP, checks."""
+                  pivot: np.ndarray, cfg: GraphConfig, prior_sigma_m: float = 1.0) -> PairResult:
+    """Verify one loop candidate: correlative search, point-to-plane ICP on several hypotheses, checks.
+
+    Hypotheses are ranked by fitness times a Gaussian prior on their distance from the reported
+    relative pose (``prior_sigma_m``): repetitive buildings offer aliases that fit as well as
+    the truth but lie further than the drift can explain.
+    """
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -243,7 +255,9 @@ def register_pair(src_path: str, tgt_path: str, src_id: int, tgt_id: int, init: 
             t = reg.registration_icp(coarse_src, coarse_tgt, d, t, est,
                                      reg.ICPConvergenceCriteria(max_iteration=15)).transformation
         ev = reg.evaluate_registration(coarse_src, coarse_tgt, 2 * cfg.icp_distances_m[-1], t)
-        tried.append((float(ev.fitness), np.asarray(t), shift, yaw, corr @ init))
+        off = float(np.linalg.norm(np.asarray(t)[:3, 3] - init[:3, 3]))
+        score = float(ev.fitness) * float(np.exp(-0.5 * (off / prior_sigma_m) ** 2))
+        tried.append((score, np.asarray(t), shift, yaw, corr @ init))
     tried.sort(key=lambda h: -h[0])
     best = tried[0]
     res.search_shift_m, res.search_yaw_deg = best[2], best[3]
@@ -256,6 +270,10 @@ def register_pair(src_path: str, tgt_path: str, src_id: int, tgt_id: int, init: 
     res.fitness, res.rmse = float(result.fitness), float(result.inlier_rmse)
     move = invert(start) @ np.asarray(t)
     res.icp_move_m = float(np.linalg.norm(move[:3, 3]))
+    off = float(np.linalg.norm(np.asarray(t)[:3, 3] - init[:3, 3]))
+    if off > cfg.gate_sigmas * prior_sigma_m:
+        res.reason = f"correction {off:.1f} m exceeds {cfg.gate_sigmas:g} x {prior_sigma_m:.1f} m drift"
+        return res
     # a different alignment nearly as good in a direction the geometry constrains: ambiguous
     ev = reg.evaluate_registration(src, tgt, cfg.icp_distances_m[-1], t)
     cs = np.asarray(ev.correspondence_set)
@@ -280,9 +298,11 @@ def register_pair(src_path: str, tgt_path: str, src_id: int, tgt_id: int, init: 
     if res.rmse > cfg.max_rmse_m:
         res.reason = f"rmse {res.rmse:.3f} > {cfg.max_rmse_m}"
         return res
-    p = np.asarray(src.points)[cs[:, 0]] @ np.asarray(t)[:3, :3].T + np.asarray(t)[:3, 3]
-    n = np.asarray(tgt.normals)[cs[:, 1]]
-    # information in the source frame convention of Open3D edges (linearised at the target)
+    # Open3D's edge error is X^-1 Tt^-1 Ts: a perturbation of the *source* frame, so the
+    # information is built from source-frame points and normals
+    rot = np.asarray(t)[:3, :3]
+    p = np.asarray(src.points)[cs[:, 0]]
+    n = np.asarray(tgt.normals)[cs[:, 1]] @ rot
     info, weak = plane_information(p, n, cfg)
     res.information = info.tolist()
     res.weak_axes = weak

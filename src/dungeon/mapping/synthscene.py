@@ -46,7 +46,7 @@ def sample_walls(
         t = np.linspace(0, 1, n)
         xy = np.stack([x0 + t * (x1 - x0), y0 + t * (y1 - y0)], 1)
         g = np.repeat(xy, len(zs), 0)
-        pts.append(np.column_stack([g, np.tile(zs, n)]))
+        pts.append(np.column_stack([g, rng.uniform(floor_z, floor_z + height, len(g))]))
     lo = walls.reshape(-1, 2).min(0)
     hi = walls.reshape(-1, 2).max(0)
     gx, gy = np.meshgrid(np.arange(lo[0], hi[0], floor_step), np.arange(lo[1], hi[1], floor_step))

@@ -32,14 +32,9 @@ def _open_text(path: Path):
     return open(path, "r", encoding="utf-8", errors="replace", newline="")
 
 
-class _LineNo:
-    """A line number computed only when an error needs it."""
-
-    def __init__(self, text: str, pos: int) -> None:
-        self.text, self.pos = text, pos
-
-    def __int__(self) -> int:
-        return self.text.count("\n", 0, self.pos) + 1
+def _line(text: str, pos: int) -> int:
+    """The line number of offset ``pos`` (computed only when an error needs it)."""
+    return text.count("\n", 0, pos) + 1
 
 
 def _read_all(path: Path) -> str:
@@ -166,51 +161,53 @@ def parse_trace(path: Path) -> MsTrace:
                 header[k.strip()] = v.strip()
     good_bssid: dict[str, str] = {}
     for pos, text in _typed_lines(text_all, ("\tTYPE_WIFI\t", "\tTYPE_WAYPOINT\t")):
-        lineno = _LineNo(text_all, pos)  # counted only if an error is raised
         if text.startswith("#"):
             continue
         parts = text.rstrip("\r").split("\t")
         try:
             t = int(parts[0])
         except ValueError:
-            raise InputError(f"{parts[0]!r}: expected unix milliseconds", path=p, line=int(lineno), field="time") from None
+            raise InputError(f"{parts[0]!r}: expected unix milliseconds", path=p, line=_line(text_all, pos), field="time") from None
         if first_t is None:
             first_t = t
         if parts[1] == "TYPE_WAYPOINT":
             if len(parts) < 4:
-                raise InputError("expected TYPE_WAYPOINT x y", path=p, line=int(lineno))
+                raise InputError("expected TYPE_WAYPOINT x y", path=p, line=_line(text_all, pos))
             try:
                 x, y = float(parts[2]), float(parts[3])
             except ValueError:
-                raise InputError(f"{parts[2:4]}: expected metres", path=p, line=int(lineno), field="waypoint") from None
+                raise InputError(f"{parts[2:4]}: expected metres", path=p, line=_line(text_all, pos), field="waypoint") from None
             if not (math.isfinite(x) and math.isfinite(y)):
-                raise InputError("expected finite waypoint coordinates", path=p, line=int(lineno), field="waypoint")
+                raise InputError("expected finite waypoint coordinates", path=p, line=_line(text_all, pos), field="waypoint")
             wp_t.append(t)
             wp_xy.append((x, y))
             continue
         # TYPE_WIFI ssid bssid rssi freq [lastseen]: the SSID may hold tabs, so count from the right
         if len(parts) < 6:
-            raise InputError(f"TYPE_WIFI row has {len(parts)} fields: expected ssid bssid rssi freq lastseen", path=p, line=int(lineno))
-        tail = parts[-4:] if len(parts) >= 7 else parts[-3:] + [""]
-        has_seen = len(parts) >= 7
-        bssid, rssi_s, freq_s, seen_s = tail
-        ssid = "\t".join(parts[2 : len(parts) - (4 if has_seen else 3)])
+            raise InputError(f"TYPE_WIFI row has {len(parts)} fields: expected ssid bssid rssi freq lastseen", path=p, line=_line(text_all, pos))
+        if len(parts) == 7:
+            ssid, bssid, rssi_s, freq_s, seen_s = parts[2], parts[3], parts[4], parts[5], parts[6]
+        elif len(parts) > 7:  # tabs in the SSID
+            bssid, rssi_s, freq_s, seen_s = parts[-4:]
+            ssid = "\t".join(parts[2:-4])
+        else:
+            ssid, bssid, rssi_s, freq_s, seen_s = parts[2], parts[3], parts[4], parts[5], ""
         b_low = good_bssid.get(bssid)
         if b_low is None:
             if not BSSID_RE.match(bssid):
-                raise InputError(f"{bssid!r}: expected a BSSID like aa:bb:cc:dd:ee:ff", path=p, line=int(lineno), field="bssid")
+                raise InputError(f"{bssid!r}: expected a BSSID like aa:bb:cc:dd:ee:ff", path=p, line=_line(text_all, pos), field="bssid")
             b_low = good_bssid[bssid] = bssid.lower()
         try:
             rssi = float(rssi_s)
         except ValueError:
-            raise InputError(f"{rssi_s!r}: expected dBm", path=p, line=int(lineno), field="rssi") from None
+            raise InputError(f"{rssi_s!r}: expected dBm", path=p, line=_line(text_all, pos), field="rssi") from None
         if not -120 <= rssi <= 0:
-            raise InputError(f"{rssi_s} dBm outside [-120, 0]", path=p, line=int(lineno), field="rssi")
+            raise InputError(f"{rssi_s} dBm outside [-120, 0]", path=p, line=_line(text_all, pos), field="rssi")
         freq = int(freq_s) if freq_s.isdigit() else None
         seen = int(seen_s) / 1000.0 if seen_s.isdigit() else None
         if cur_t is not None and t != cur_t:
             if t < cur_t:
-                raise InputError("time goes backwards between WiFi scans", path=p, line=int(lineno), field="time")
+                raise InputError("time goes backwards between WiFi scans", path=p, line=_line(text_all, pos), field="time")
             flush()
             cur = []
         cur_t = t

@@ -82,6 +82,18 @@ def estimate_subsecond(uptime_ns: np.ndarray, unix_s: np.ndarray) -> dict:
     }
 
 
+def _rigid_mask(m: np.ndarray) -> np.ndarray:
+    """Per transform (N, 4, 4): finite, bottom row [0, 0, 0, 1], orthonormal rotation with det +1."""
+    with np.errstate(invalid="ignore"):
+        finite = np.all(np.isfinite(m.reshape(len(m), -1)), axis=1)
+        mm = np.where(finite[:, None, None], m, 0.0)
+        r = mm[:, :3, :3]
+        orth = np.abs(np.einsum("nji,njk->nik", r, r) - np.eye(3)).max(axis=(1, 2)) <= RIGID_TOL
+        det = np.abs(np.linalg.det(r) - 1) <= RIGID_TOL
+        bottom = np.all(np.abs(mm[:, 3] - [0, 0, 0, 1]) <= RIGID_TOL, axis=1)
+    return finite & orth & det & bottom
+
+
 @dataclass
 class MultiScanRecording:
     """One MultiScan recording: metadata, per-frame poses and times, and lazy depth frames."""
@@ -345,6 +357,7 @@ def _read_camera_records(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.
     tf: list[list[float]] = []
     intr: list[list[float]] = []
     euler: list[list[float]] = []
+    lines: list[int] = []
     with open(path, "rb") as fh:
         for lineno, raw in enumerate(fh, 1):
             if not raw.strip():
@@ -375,8 +388,7 @@ def _read_camera_records(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.
             elif unix:
                 raise InputError("timestamp_unix missing here but present on earlier lines", path=path, line=lineno, field="timestamp_unix")
             t = _floats(rec, "transform", 16, path, lineno)
-            m = np.asarray(t, dtype=np.float64).reshape(4, 4).T  # column-major
-            check_rigid(m, path=path, line=lineno)
+            lines.append(lineno)
             k = _floats(rec, "intrinsics", 9, path, lineno)
             if not all(math.isfinite(x) for x in k):
                 raise InputError("intrinsics must be finite", path=path, line=lineno, field="intrinsics")
@@ -390,7 +402,11 @@ def _read_camera_records(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.
         raise InputError("no camera records (empty .jsonl)", path=path)
     if unix and len(unix) != len(uptime):
         raise InputError("timestamp_unix present on some lines only", path=path, field="timestamp_unix")
-    transforms = np.asarray(tf, dtype=np.float64).reshape(-1, 4, 4).transpose(0, 2, 1).copy()
+    transforms = np.asarray(tf, dtype=np.float64).reshape(-1, 4, 4).transpose(0, 2, 1).copy()  # column-major
+    bad = ~_rigid_mask(transforms)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        check_rigid(transforms[i], path=path, line=lines[i])
     k = np.asarray(intr, dtype=np.float64).reshape(-1, 3, 3).transpose(0, 2, 1).copy()
     return (
         np.asarray(uptime, dtype=np.int64),

@@ -150,6 +150,15 @@ def _is_int(s: str) -> bool:
     return bool(s) and (s.isdigit() or (s[0] == "-" and s[1:].isdigit()))
 
 
+def _second_fold(r: WifiRow, tz: ZoneInfo) -> WifiRow | None:
+    """The row with its write_time read in the second occurrence of an ambiguous local hour."""
+    local = datetime.fromtimestamp(r.write_utc, tz=tz).replace(tzinfo=None)
+    alt = local.replace(tzinfo=tz, fold=1).timestamp()
+    if alt == r.write_utc:
+        return None
+    return WifiRow(r.line, alt, r.ssid, r.bssid, r.level, r.last_seen_us, r.freq)
+
+
 def group_fresh(rows: list[WifiRow], boot_offset_s: float) -> list[Scan]:
     """Fresh readings (last seen changed since the AP's previous row), one scan per tick.
 
@@ -216,6 +225,10 @@ class WifiCsvReader:
                 if not text.endswith("\n") and not text.rstrip("\r\n").endswith(","):
                     raise InputError("last row is cut off (no trailing comma): truncated file?", path=p, line=lineno)
                 r = _parse_row(text, lineno, p, zi, cache)
+                if prev is not None and r.write_utc < prev:
+                    later = _second_fold(r, zi)  # the repeated hour when clocks fall back
+                    if later is not None and later >= prev:
+                        r = later
                 if prev is not None and r.write_utc < prev:
                     raise InputError(
                         f"time goes backwards ({text.split(',', 1)[0]} after a later row): expected non-decreasing write_time",

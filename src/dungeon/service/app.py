@@ -7,12 +7,14 @@ import math
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Optional, TypeVar
 
 from fastapi import Depends, FastAPI, File, Form, Query, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
+import pydantic_core
+from pydantic import BaseModel, ValidationError
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -30,6 +32,7 @@ from dungeon.service.sessions import SessionManager
 from dungeon.service.settings import ServiceSettings
 from dungeon.service.tokens import TOKEN_FILE, ForbiddenError, TokenInfo, TokenStore
 
+M = TypeVar("M", bound=BaseModel)
 API = "/api/v1"
 WEB_DIR = Path(dungeon.__file__).parent / "web"
 RESERVED_SITES = {Path(TOKEN_FILE).stem}
@@ -39,7 +42,7 @@ class FastJSON(JSONResponse):
     """Compact JSON; NaN/inf are never produced (callers pass None)."""
 
     def render(self, content: Any) -> bytes:
-        return json.dumps(content, separators=(",", ":"), allow_nan=False).encode("utf-8")
+        return pydantic_core.to_json(content, inf_nan_mode="null")
 
 
 def _err(status: int, kind: str, message: str, field: str | None = None, **extra: Any) -> FastJSON:
@@ -63,6 +66,28 @@ def _validation_message(exc: RequestValidationError) -> tuple[int, str, list[dic
     first = details[0] if details else {"field": "body", "message": "invalid request"}
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
     return 422, f"{first['field']}: {first['message']}{more}", details
+
+
+def _body_doc(model: type[BaseModel], *path_params: str) -> dict:
+    """OpenAPI entries for an endpoint that reads its path parameters and body itself (the hot paths:
+    FastAPI's per-request dependency solving costs more than the whole /healthz request)."""
+    doc: dict = {"requestBody": {"required": True, "content": {"application/json": {"schema": model.model_json_schema(
+        ref_template="#/components/schemas/{model}")}}}}
+    if path_params:
+        doc["parameters"] = [{"name": p, "in": "path", "required": True, "schema": {"type": "string"}}
+                             for p in path_params]
+    return doc
+
+
+async def _parse(request: Request, model: type[M]) -> M:
+    """The JSON body validated by ``model`` in one pass (pydantic-core parses the bytes)."""
+    body = await request.body()
+    if not body.strip():
+        raise RequestValidationError([{"type": "missing", "loc": ("body",), "msg": "Field required"}])
+    try:
+        return model.model_validate_json(body)
+    except ValidationError as exc:
+        raise RequestValidationError(exc.errors(include_url=False)) from None
 
 
 def _num(v: float) -> float | None:
@@ -259,19 +284,23 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             "Cache-Control": "no-cache", "X-World-To-Pixel": json.dumps(plan.world_to_pixel.tolist()),
             "X-Floorplan-Source": plan.source})
 
-    @app.post(f"{API}/sites/{{site}}/locate", tags=["locate"], response_model=s.LocateOut)
-    async def locate(site: str, scan: s.ScanIn, request: Request) -> FastJSON:
+    @app.post(f"{API}/sites/{{site}}/locate", tags=["locate"], response_model=s.LocateOut,
+              openapi_extra=_body_doc(s.ScanIn, "site"))
+    async def locate(request: Request) -> FastJSON:
         """Where one scan was taken: site frame, floor-plan pixels, floor, uncertainty or "unknown"."""
-        e = await engine_for(site_name(site))
+        e = await engine_for(site_name(request.path_params["site"]))
         require_user(request, e)
+        scan = await _parse(request, s.ScanIn)
         _check_scan(scan)
         return FastJSON(estimate_out(e, await e.locate_async(scan.as_dict()), len(scan.readings)))
 
-    @app.post(f"{API}/sites/{{site}}/locate/batch", tags=["locate"], response_model=s.BatchOut)
-    async def locate_batch(site: str, batch: s.BatchIn, request: Request) -> FastJSON:
+    @app.post(f"{API}/sites/{{site}}/locate/batch", tags=["locate"], response_model=s.BatchOut,
+              openapi_extra=_body_doc(s.BatchIn))
+    async def locate_batch(site: str, request: Request) -> FastJSON:
         """Several independent scans at once."""
         e = await engine_for(site_name(site))
         require_user(request, e)
+        batch = await _parse(request, s.BatchIn)
         if len(batch.scans) > settings.max_batch:
             raise InputError(f"batch has {len(batch.scans)} scans: at most {settings.max_batch}", field="scans")
         for sc in batch.scans:
@@ -300,11 +329,14 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         return FastJSON({"session_id": sess.id, "site": site, "ttl_s": settings.session_ttl_s, "scans": 0},
                         status_code=201)
 
-    @app.post(f"{API}/sites/{{site}}/sessions/{{session_id}}/scans", tags=["tracking"], response_model=s.TrackStepOut)
-    async def session_scan(site: str, session_id: str, scan: s.ScanIn, request: Request) -> FastJSON:
+    @app.post(f"{API}/sites/{{site}}/sessions/{{session_id}}/scans", tags=["tracking"], response_model=s.TrackStepOut,
+              openapi_extra=_body_doc(s.ScanIn, "site", "session_id"))
+    async def session_scan(request: Request) -> FastJSON:
         """One scan into a session: the raw estimate and the Kalman-smoothed position."""
+        site, session_id = request.path_params["site"], request.path_params["session_id"]
         e = await engine_for(site_name(site))
         require_user(request, e)
+        scan = await _parse(request, s.ScanIn)
         _check_scan(scan)
         sess = sessions.get(site, session_id)
         est = await e.locate_async(scan.as_dict())
@@ -431,6 +463,10 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         await run_in_threadpool(do)
         engines.invalidate(site)
         return FastJSON({"site": site, "require_token": body.require_token})
+
+    # the hot paths are matched first (routing tests every route in order)
+    hot = {"/healthz", f"{API}/sites/{{site}}/locate", f"{API}/sites/{{site}}/sessions/{{session_id}}/scans"}
+    app.router.routes.sort(key=lambda r: 0 if getattr(r, "path", None) in hot else 1)
 
     # -- the map page ---------------------------------------------------------------------------
     if WEB_DIR.is_dir():

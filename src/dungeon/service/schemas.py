@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import re
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
-BSSID_RE = re.compile(r"^[0-9a-f]{2}(:[0-9a-f]{2}){5}$")
+
+#: a BSSID, either case on input, lower case after validation (checked in pydantic-core, no Python call)
+Bssid = Annotated[str, StringConstraints(to_lower=True, pattern=r"^[0-9A-Fa-f]{2}(:[0-9A-Fa-f]{2}){5}$")]
 
 
 class ReadingIn(BaseModel):
@@ -15,16 +16,8 @@ class ReadingIn(BaseModel):
 
     model_config = ConfigDict(extra="ignore")
 
-    bssid: str = Field(..., max_length=17, examples=["04:bd:88:1c:33:60"])
+    bssid: Bssid = Field(..., examples=["04:bd:88:1c:33:60"], description="like 'aa:bb:cc:dd:ee:ff'")
     rssi: float = Field(..., ge=-120, le=0, allow_inf_nan=False, examples=[-61])
-
-    @field_validator("bssid")
-    @classmethod
-    def _bssid(cls, v: str) -> str:
-        v = v.strip().lower().replace("-", ":")
-        if not BSSID_RE.match(v):
-            raise ValueError("expected a BSSID like 'aa:bb:cc:dd:ee:ff'")
-        return v
 
 
 class ScanIn(BaseModel):
@@ -38,11 +31,12 @@ class ScanIn(BaseModel):
 
     @model_validator(mode="after")
     def _no_duplicates(self) -> "ScanIn":
-        seen: set[str] = set()
-        for i, r in enumerate(self.readings):
-            if r.bssid in seen:
-                raise ValueError(f"readings[{i}]: BSSID {r.bssid} appears twice in one scan")
-            seen.add(r.bssid)
+        if len({r.bssid for r in self.readings}) != len(self.readings):
+            seen: set[str] = set()
+            for i, r in enumerate(self.readings):
+                if r.bssid in seen:
+                    raise ValueError(f"readings[{i}]: BSSID {r.bssid} appears twice in one scan")
+                seen.add(r.bssid)
         return self
 
     def as_dict(self) -> dict[str, float]:

@@ -65,13 +65,15 @@ class RadioParams:
     foreign_aps_per_1000m2: float = 2.5  # printers, hotspots, neighbours (2.4 GHz, weak)
     ssids: tuple[str, ...] = ("DungeonNet", "DungeonNet-Guest")
     # --- change over days (per day) ---
-    tx_drift_db_per_sqrt_day: float = 0.8
+    tx_drift_db_per_sqrt_day: float = 1.5
     rrm_rate_per_day: float = 0.25  # probability/day that a radio's power gets a +-3/6 dB step
     remove_rate_per_day: float = 0.05
     add_rate_per_day: float = 0.01
-    move_rate_per_day: float = 0.01
-    env_decorrelation_days: float = 3.0  # furniture: shadowing re-drawn with rho = exp(-d/tau)
-    people_loss_db: float = 1.0  # per-day random body/crowd loss level (sigma)
+    move_rate_per_day: float = 0.04
+    move_distance_m: tuple[float, float] = (10.0, 30.0)
+    change_sigma_db: float = 8.0  # furniture/people/doors: an extra field of this sigma grows in ...
+    change_days: float = 6.0  # ... as sqrt(1 - exp(-d / change_days))
+    people_loss_db: float = 3.0  # per-day random body/crowd/door loss per AP (half-normal sigma)
 
 
 @dataclass
@@ -93,7 +95,7 @@ class RadioMap:
     shadow_b: np.ndarray  # (P, F) phases
     shadow_w2: np.ndarray  # (P, F, 2) change-field frequencies (furniture/people)
     shadow_b2: np.ndarray
-    env_mix: float = 0.0  # weight of the change field (0 on day 0)
+    env_mix: float = 0.0  # growth of the change field, 0 on day 0 -> 1
     extra_loss: np.ndarray | None = None  # (P,) people/crowd loss on this day
     day: float = 0.0
 
@@ -108,8 +110,7 @@ class RadioMap:
             return p.shadow_sigma_db * s0
         ph2 = np.einsum("nd,pfd->npf", xy, self.shadow_w2) + self.shadow_b2[None]
         s1 = np.cos(ph2).sum(-1) * np.sqrt(2.0 / F)
-        rho = np.sqrt(1.0 - self.env_mix**2)
-        return p.shadow_sigma_db * (rho * s0 + self.env_mix * s1)
+        return p.shadow_sigma_db * s0 + p.change_sigma_db * self.env_mix * s1
 
     def mean_rssi(
         self, positions: np.ndarray, building: Building, floors: np.ndarray | None = None, heading: np.ndarray | None = None
@@ -181,7 +182,7 @@ class RadioMap:
         ap_pos = self.ap_pos.copy()
         if moved.any():
             ang = rng.uniform(0, 2 * np.pi, moved.sum())
-            dist = rng.uniform(5.0, 15.0, moved.sum())
+            dist = rng.uniform(*p.move_distance_m, moved.sum())
             ap_pos[moved, 0] = np.clip(ap_pos[moved, 0] + dist * np.cos(ang), 0.5, building.params.width - 0.5)
             ap_pos[moved, 1] = np.clip(ap_pos[moved, 1] + dist * np.sin(ang), 0.5, building.params.depth - 0.5)
         active = self.active & ~removed[self.phys]
@@ -193,7 +194,7 @@ class RadioMap:
             tx=tx,
             active=active,
             ap_pos=ap_pos,
-            env_mix=float(np.sqrt(1 - np.exp(-2 * day / p.env_decorrelation_days))),
+            env_mix=float(np.sqrt(1 - np.exp(-day / p.change_days))),
             extra_loss=np.abs(rng.normal(0, p.people_loss_db, P)),
             day=float(day),
         )

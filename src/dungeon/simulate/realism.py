@@ -111,6 +111,7 @@ def sim_stats(
     radio: dict | None = None,
     walk: dict | None = None,
     ssid: str = "DungeonNet",
+    db_positions: str = "true",
 ) -> Stats:
     """The same statistics on a simulated survey (day 0) and later test walks."""
     from dungeon.simulate.scenario import day_start, wifi_walk
@@ -135,6 +136,12 @@ def sim_stats(
     del seconds
     db_bssids = [bs for bs, c in zip(w.radio.bssids, cols) if c]
     db = X
+    db_pos = w.scan_pos
+    if db_positions == "reported":  # the survey's fingerprints carry ARKit drift, as without post-closure
+        T = w.walk.arkit_to_building
+        rep = w.walk.reported_c2w[:, :3, 3] @ T[:3, :3].T + T[:3, 3]
+        tt = np.clip(w.scan_times, w.frame_times[0], w.frame_times[-1])
+        db_pos = np.stack([np.interp(tt, w.frame_times, rep[:, k]) for k in range(3)], 1)
     for d in days:
         wd = wifi_walk(b, rm, seed, int(d), test_minutes, wp, day_start(t0, seed, int(d)))
         col = {bs: j for j, bs in enumerate(wd.radio.bssids)}
@@ -144,15 +151,100 @@ def sim_stats(
                 q[:, j] = wd.rssi[:, col[bs]]
         heard = ~np.all(np.isnan(q), 1)
         nn = one_nn(db, q[heard])
-        e = np.linalg.norm(w.scan_pos[nn] - wd.scan_pos[heard], axis=1)
+        e = np.linalg.norm(db_pos[nn] - wd.scan_pos[heard], axis=1)
         st.per_day[int(d)] = error_stats(e)
     return st
 
 
-def compare(shared: Path | None, **kw) -> dict:
-    """Real vs simulated statistics as one JSON-ready dict (real part omitted if no data)."""
-    sim = sim_stats(**kw)
-    out = {"simulated": sim.__dict__, "paper_median_m": PAPER_MEDIAN, "equad_w30_readme": EQUAD_W30}
+#: An Equad-01-like floor for the comparison (the real one spans about 100 m x 80 m).
+EQUAD_LIKE = {"width": 100.0, "depth": 80.0, "corridors_x": 3, "corridors_y": 4}
+
+
+def compare(shared: Path | None, seeds: Iterable[int] = (7, 8, 9, 10), minutes: float = 30.0, **kw) -> dict:
+    """Real vs simulated statistics as one JSON-ready dict (real part omitted if no data).
+
+    The simulated figures are averaged over ``seeds`` (one building, survey and test walks each)
+    on an Equad-like 100 m x 80 m floor with a 30-minute survey.
+    """
+    kw.setdefault("building", EQUAD_LIKE)
+    runs = [sim_stats(seed=s, minutes=minutes, **kw) for s in seeds]
+    days = sorted(runs[0].per_day)
+    sim = {
+        "seeds": list(seeds),
+        "aps_per_scan_median": float(np.mean([r.aps_per_scan["median"] for r in runs])),
+        "aps_per_scan_p10": float(np.mean([r.aps_per_scan["p10"] for r in runs])),
+        "aps_per_scan_p90": float(np.mean([r.aps_per_scan["p90"] for r in runs])),
+        "rssi_median": float(np.mean([r.rssi_median for r in runs])),
+        "rssi_hist": np.mean([r.rssi_hist for r in runs], 0).round(4).tolist(),
+        "repeat_share": float(np.mean([r.repeat_share for r in runs])),
+        "w30_median": float(np.mean([r.w30["median"] for r in runs])),
+        "w30_mean": float(np.mean([r.w30["mean"] for r in runs])),
+        "per_day": {d: {k: float(np.mean([r.per_day[d][k] for r in runs])) for k in runs[0].per_day[d]} for d in days},
+    }
+    slow = sim_stats(seed=next(iter(seeds)), minutes=minutes, days=(), walk={"speed": 0.47}, building=kw["building"])
+    sim["w30_median_at_0.47_m_s"] = slow.w30["median"]
+    out: dict = {"simulated": sim, "paper_median_m": PAPER_MEDIAN, "paper_mean_m": PAPER_MEAN, "bins_dbm": BINS.tolist()}
     if shared is not None and (Path(shared) / "dungeonassistant" / "equad01_dataset.csv").is_file():
-        out["real"] = real_stats(Path(shared)).__dict__
+        r = real_stats(Path(shared))
+        out["real"] = {
+            "aps_per_scan_median": r.aps_per_scan["median"], "aps_per_scan_p10": r.aps_per_scan["p10"],
+            "aps_per_scan_p90": r.aps_per_scan["p90"], "rssi_median": r.rssi_median, "rssi_hist": r.rssi_hist,
+            "repeat_share": r.repeat_share, "w30_median": r.w30["median"], "w30_mean": r.w30["mean"],
+        }
     return out
+
+
+DIFFERENCES = [
+    "the survey walks at 1.2 m/s and passes each corridor several times; the real Equad-01 walk averaged "
+    "0.47 m/s and passed most places once, so the W=30 s hold-out is far easier in the simulation",
+    "RSSI is a smooth field (log-distance + walls + correlated shadowing) plus Gaussian fading; real "
+    "multipath, AP load balancing and band steering are not modelled",
+    "the day-to-day change is a tuned model (tx drift, power steps, APs removed/moved, a growing "
+    "furniture/people field), fitted to the paper's Table 1 medians rather than measured",
+    "per-day errors here use true positions on both sides (no ARKit drift, no registration error), "
+    "which is why days 1-2 sit below the paper's 3.3 m; the demo adds the drift of raw ARKit poses",
+]
+
+
+def realism_table(res: dict) -> list:
+    """Rich tables of :func:`compare`'s result."""
+    from rich.table import Table
+
+    sim, real = res["simulated"], res.get("real", {})
+    t = Table(title="WiFi statistics: simulated (Equad-like floor, 30-min survey) vs real Equad-01")
+    t.add_column("statistic")
+    t.add_column("simulated", justify="right")
+    t.add_column("real", justify="right")
+
+    def row(name: str, key: str, fmt: str = "{:.2f}") -> None:
+        t.add_row(name, fmt.format(sim[key]), fmt.format(real[key]) if key in real else "-")
+
+    row("APs per scan, median (one SSID)", "aps_per_scan_median", "{:.1f}")
+    row("APs per scan, 10th pct", "aps_per_scan_p10", "{:.1f}")
+    row("APs per scan, 90th pct", "aps_per_scan_p90", "{:.1f}")
+    row("RSSI median (dBm)", "rssi_median", "{:.1f}")
+    row("repeated cached rows (share)", "repeat_share")
+    row("1-NN W=30 s hold-out, median (m)", "w30_median")
+    row("1-NN W=30 s hold-out, mean (m)", "w30_mean")
+    t.add_row("1-NN W=30 s, median, walking 0.47 m/s like Equad-01", f"{sim['w30_median_at_0.47_m_s']:.2f}",
+              f"{real['w30_median']:.2f}" if real else "-")
+    h = Table(title="RSSI histogram (share per 5 dB bin)")
+    h.add_column("bin (dBm)")
+    h.add_column("simulated", justify="right")
+    h.add_column("real", justify="right")
+    bins = res["bins_dbm"]
+    for i in range(len(bins) - 1):
+        if sim["rssi_hist"][i] == 0 and (not real or real["rssi_hist"][i] == 0):
+            continue
+        h.add_row(f"{bins[i]}..{bins[i + 1]}", f"{sim['rssi_hist'][i]:.3f}", f"{real['rssi_hist'][i]:.3f}" if real else "-")
+    d = Table(title="1-NN 3-D error of later test walks vs the day-0 survey (m)")
+    for c in ("day", "sim median", "paper median", "sim mean", "paper mean", "sim p75"):
+        d.add_column(c, justify="right")
+    for day, s in sim["per_day"].items():
+        d.add_row(str(day), f"{s['median']:.2f}", f"{res['paper_median_m'].get(int(day), float('nan')):.2f}",
+                  f"{s['mean']:.2f}", f"{res['paper_mean_m'].get(int(day), float('nan')):.2f}", f"{s['p75']:.2f}")
+    notes = Table(title="where the simulation differs", show_header=False)
+    notes.add_column("")
+    for n in DIFFERENCES:
+        notes.add_row("- " + n)
+    return [t, h, d, notes]

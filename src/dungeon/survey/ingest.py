@@ -143,6 +143,7 @@ class IngestPlan:
     device: str
     tz: str
     depth_frames: dict
+    warnings: list[str] = field(default_factory=list)
 
 
 def prepare_survey(
@@ -166,7 +167,15 @@ def prepare_survey(
             f"{survey.stats['refused_gap']} across gaps > {survey.stats['max_gap_s']} s)",
             path=Path(wifi),
         )
-    return IngestPlan(survey, Path(wifi), Path(multiscan), rec.id, rec.device, tz, frames)
+    warnings = list(rec.warnings) + list(cap.warnings)
+    if cap.rows["blank_lines"]:
+        warnings.append(f"skipped {cap.rows['blank_lines']} blank lines in {Path(wifi).name}")
+    if survey.stats["outside_trajectory"] or survey.stats["refused_gap"]:
+        warnings.append(
+            f"{survey.stats['outside_trajectory']} scans outside the camera time range and "
+            f"{survey.stats['refused_gap']} across camera gaps > {survey.stats['max_gap_s']} s got no position"
+        )
+    return IngestPlan(survey, Path(wifi), Path(multiscan), rec.id, rec.device, tz, frames, warnings)
 
 
 def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, allow_duplicate: bool = False,
@@ -192,7 +201,8 @@ def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, al
             ids = store.add_fingerprints(sid, s.table, pair_errors=s.pair_errors_s, freqs=s.freqs)
             version = store.publish(ids, f"ingest {plan.recording_id}") if first else None
     return ImportResult(site, [sid], len(s.table), len(s.table.bssids), version, frame,
-                        {"clock": s.clock.as_dict(), "pairing": s.stats, "exact_second_join": s.baseline})
+                        {"clock": s.clock.as_dict(), "pairing": s.stats, "exact_second_join": s.baseline,
+                         "warnings": plan.warnings})
 
 
 def site_info(data_dir: str | Path | None, site: str, *, version: int | None = None, top_aps: int | None = None) -> dict:

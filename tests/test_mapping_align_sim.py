@@ -1,0 +1,116 @@
+"""`dungeon align` on simulator output: a later day's survey into the day-0 site frame, vs truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import _align_sim as sim
+from dungeon.cli import main
+from dungeon.errors import AlignmentError, ConflictError
+from dungeon.fingerprints.store import SiteStore
+from dungeon.mapping import align as al
+from dungeon.mapping import quickcloud as qc
+from dungeon.mapping import siteclouds as sc
+from dungeon.mapping import synthscene as ss
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def aligned(tmp_path_factory):
+    """Day 0 defines the site, day 1 is aligned by the CLI (exact acceptance form)."""
+    root = sim.scenario()
+    d = tmp_path_factory.mktemp("align_data")
+    ids = sim.ingest(d, "sim", root, (0, 1))
+    with SiteStore.open(d, "sim") as st:
+        before = st.load_table(survey_id=ids[1])
+    code = main(["align", "--site", "sim", "--survey", str(ids[1]), "--data-dir", str(d), "--cloud", "quick"])
+    assert code == 0
+    with SiteStore.open(d, "sim") as st:
+        site_cloud = st.get_asset(sc.SITE_CLOUD)
+    return root, d, ids, before, site_cloud
+
+
+def test_later_survey_aligned_to_truth(aligned, capsys):
+    root, d, ids, before, _ = aligned
+    truth = sim.true_own_to_site(root, 1)
+    with SiteStore.open(d, "sim") as st:
+        s = st.survey(ids[1])
+        t = np.asarray(s["transform"])
+        after = st.load_table(survey_id=ids[1])
+        members = st.members()
+        assert st.current_version() == 2
+    rot, trans = al.transform_error(t, truth)
+    print(f"\nsimulated later survey: rotation error {rot:.2f} deg, translation error {trans:.2f} m "
+          f"(fitness {s['meta']['alignment']['fitness']:.2f}, decided by {s['meta']['alignment']['decided_by']})")
+    assert s["frame"] == "site"
+    assert rot < 2.0 and trans < 0.6
+    np.testing.assert_allclose(after.positions, al.apply(t, before.positions), atol=1e-9)
+    assert np.isin(after.ids, members).any()
+    # aligning again is refused (already in the site frame), with one clear line and exit code 4
+    code = main(["align", "--site", "sim", "--survey", str(ids[1]), "--data-dir", str(d)])
+    err = capsys.readouterr().err
+    assert code == ConflictError.exit_code and "already in the site frame" in err and "Traceback" not in err
+
+
+def _errors(db, queries_rssi, bssids, queries_b, site_to_b):
+    from dungeon.localize.knn import KNNLocalizer
+
+    loc = KNNLocalizer(k=3).fit(db)
+    scans = [{b: float(v) for b, v in zip(bssids, row) if np.isfinite(v) and v > -120} for row in queries_rssi]
+    est = np.array([e.position for e in loc.predict(scans)])
+    ok = np.all(np.isfinite(est), axis=1)
+    est_b = al.apply(site_to_b, est[ok])
+    return np.linalg.norm(est_b[:, :2] - queries_b[ok, :2], axis=1)
+
+
+def test_localization_on_a_later_day_with_and_without_alignment(aligned):
+    root, d, ids, before, _ = aligned
+    q = np.load(sim.day_paths(root, 2)[2] / "scans.npz")
+    site_to_b = sim.site_to_building(root)
+    with SiteStore.open(d, "sim") as st:
+        aligned_db = st.load_table(all_fingerprints=True)
+        day0 = st.load_table(survey_id=ids[0])
+    unaligned_db = aligned_db.subset(np.arange(len(aligned_db)))
+    rows = np.searchsorted(unaligned_db.ids, before.ids)
+    unaligned_db.positions[rows] = before.positions  # the later survey left in its own frame
+    figs = {name: _errors(db, q["rssi"], [str(b) for b in q["bssids"]], q["pos_building"], site_to_b)
+            for name, db in (("day 0 only", day0), ("day 0 + day 1 unaligned", unaligned_db),
+                             ("day 0 + day 1 aligned", aligned_db))}
+    print("\nlocalization on day 2 (3-NN, 2-D error, m): " + "; ".join(
+        f"{k}: mean {v.mean():.2f}, median {np.median(v):.2f}" for k, v in figs.items()))
+    assert figs["day 0 + day 1 aligned"].mean() < figs["day 0 + day 1 unaligned"].mean() - 1.0
+    assert figs["day 0 + day 1 aligned"].mean() < figs["day 0 only"].mean() + 0.5
+
+
+def test_survey_of_another_building_is_refused_and_nothing_stored(tmp_path, aligned):
+    root, _, _, _, site_cloud = aligned
+    ids = sim.ingest(tmp_path, "x", root, (0, 1))
+    other = ss.sample_walls(ss.symmetric_walls() * 0.7, step=0.15, floor_step=0.5)  # not this building
+    with SiteStore.open(tmp_path, "x") as st:
+        st.put_asset(sc.SITE_CLOUD, site_cloud[0], site_cloud[1], site_cloud[2])  # the real day-0 cloud
+        st.put_asset(sc.survey_cloud_name(ids[1]), qc.ply_bytes(other), "application/x-ply", {"frame": "own"})
+        with pytest.raises(AlignmentError):
+            al.align_survey(st, ids[1], use_wifi=False)
+        s = st.survey(ids[1])
+        assert s["frame"] == "own" and s["transform"] is None and st.current_version() == 1
+
+
+def test_cloud_from_a_map_dir(tmp_path):
+    """A survey whose meta names a `dungeon map` folder uses its cloud.ply (ARKit frame)."""
+    root = sim.scenario()
+    ids = sim.ingest(tmp_path, "m", root, (0,))
+    pts = ss.sample_walls(ss.asymmetric_walls(), step=0.3, floor_step=1.0)
+    mapdir = tmp_path / "map0"
+    mapdir.mkdir()
+    from dungeon.types import site_to_arkit
+
+    qc.write_ply(mapdir / "cloud.ply", site_to_arkit(pts))
+    with SiteStore.open(tmp_path, "m") as st:
+        st.update_survey(ids[0], meta={**st.survey(ids[0])["meta"], "map_dir": str(mapdir)})
+        got = sc.site_cloud(st)
+        np.testing.assert_allclose(got, pts, atol=1e-4)  # float32 PLY
+        assert st.get_asset("cloud.ply")[2]["frame"] == "site"

@@ -1,0 +1,40 @@
+"""Realism: simulated WiFi statistics against the real Equad-01 table and the paper's Table 1."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dungeon.simulate.realism import compare
+
+#: The paper's Table 1 medians (m), typed in from the paper, not computed here.
+PAPER = {1: 3.48, 2: 3.24, 10: 11.02}
+
+
+@pytest.fixture(scope="module")
+def res(shared_data):
+    return compare(shared_data, seeds=(7, 8))
+
+
+def test_scan_statistics_match_equad01(res):
+    sim, real = res["simulated"], res["real"]
+    assert real["aps_per_scan_median"] == 15.0  # the real table itself (sanity of the reader)
+    assert abs(sim["aps_per_scan_median"] - real["aps_per_scan_median"]) <= 5
+    assert abs(sim["rssi_median"] - real["rssi_median"]) <= 4.0
+    tv = 0.5 * np.abs(np.array(sim["rssi_hist"]) - np.array(real["rssi_hist"])).sum()
+    assert tv < 0.15
+    assert abs(sim["repeat_share"] - real["repeat_share"]) < 0.1
+
+
+def test_error_grows_over_days_like_the_paper(res):
+    days = res["simulated"]["per_day"]
+    m = {int(d): s["median"] for d, s in days.items()}
+    assert 1.5 < m[1] < 1.5 * PAPER[1] and 1.5 < m[2] < 1.5 * PAPER[2]
+    assert 0.6 * PAPER[10] < m[10] < 1.6 * PAPER[10]
+    assert m[10] > 2.5 * max(m[1], m[2])
+
+
+def test_slow_walk_holdout_is_harder(res):
+    sim = res["simulated"]
+    # walking like the real survey (once past most places) makes the W=30 s hold-out harder
+    assert sim["w30_median_at_0.47_m_s"] > sim["w30_median"]
