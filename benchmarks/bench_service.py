@@ -153,6 +153,26 @@ def run_load(url: str, seconds: float, connections: int, bodies_file: Path | Non
     return res
 
 
+def localizer_cost(bodies: list[bytes]) -> str:
+    """In-process cost of the localizer alone (what a locate adds to a request), for the record."""
+    from dungeon.localize.knn import best_localizer
+
+    src = shared_data_dir() / "dungeonassistant" / "equad01_dataset.csv"
+    loc = best_localizer().fit(get_reader("dungeon-csv").read(src).to_fingerprints())
+    scans = [{r["bssid"]: r["rssi"] for r in json.loads(b)["readings"]} for b in bodies[:320]]
+    one = []
+    for sc in scans:
+        t = time.perf_counter()
+        loc.predict_one(sc)
+        one.append(time.perf_counter() - t)
+    t = time.perf_counter()
+    for i in range(0, len(scans), 16):
+        loc.predict(scans[i:i + 16])
+    batch = (time.perf_counter() - t) / len(scans)
+    return (f"in-process localizer (best_localizer on Equad-01): predict_one median {np.median(one) * 1e6:.0f} us, "
+            f"batches of 16 {batch * 1e6:.0f} us/scan (the service micro-batches concurrent requests)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0)
@@ -192,6 +212,7 @@ def main() -> None:
         console.print(f"locate / healthz throughput: {ratio:.2f} (goal >= 0.70, no errors): "
                       f"{'[green]met[/]' if ok else '[red]not met[/]'}")
         console.print(f"load average now: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+        console.print(localizer_cost(bodies))
     finally:
         if proc is not None:
             proc.terminate()

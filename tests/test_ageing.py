@@ -54,7 +54,10 @@ def test_acceptance_command_on_real_months(uji, tmp_path, capsys):
     first = months[0]
     assert first["fixed_p75"] == first["refreshed_p75"] == first["same_month_p75"]
     assert first["refreshed_fraction"] == 0.0
-    assert all(m["refreshed_fraction"] > 0.15 and m["recollected"] <= 115 for m in months[1:])
+    # at most 20 % of a month's 576 training fingerprints, and only where the error grew
+    assert all(m["recollected"] <= 115 and m["refreshed_fraction"] == round(m["recollected"] / 576, 4)
+               for m in months)
+    assert months[1]["recollected"] == 0  # month 01's own check scans show no decay yet
     # the fixed map's figure equals an independent implementation of the protocol (month 02)
     assert months[1]["fixed_p75"] == pytest.approx(_p75_by_hand(uji / "db" / "01", uji / "db" / "02"), abs=1e-3)
     png = tmp_path / "rep" / "ageing.png"
@@ -75,9 +78,10 @@ def _link_months(uji: Path, dst: Path, months: list[str], skip: set[str] = froze
 
 def test_shorter_copy_needs_no_code(uji, tmp_path):
     root = _link_months(uji, tmp_path, ["01", "02"], skip={f"trn{i:02d}{t}.csv" for i in range(2, 16) for t in ("rss", "crd", "tms", "ids")})
-    res = ageing_study(root)
+    res = ageing_study(root, AgeingConfig(strategy="worst"))
     assert [m.month for m in res.months] == [1, 2]
-    assert res.months[1].recollected == int(0.2 * 576)
+    assert res.months[1].recollected == int(0.2 * 576)  # the budget is spent in full on the worst areas
+    assert res.months[1].refreshed_map_size <= 576
 
 
 def test_month_with_missing_file_is_refused(uji, tmp_path, capsys):
@@ -157,3 +161,13 @@ def test_cli_simulated_days(tmp_path, capsys):
     assert main(["ageing", str(tmp_path), "--simulated", "0,1"]) == 2  # both inputs: refused
     assert main(["ageing", "--simulated", "0,x"]) == 2
     assert "expected comma-separated days" in capsys.readouterr().err
+
+
+def test_decay_strategy_spends_nothing_on_an_unchanged_site(sim_days):
+    train, test = sim_days[0]
+    same = {0: (train, test), 1: (train.subset(np.arange(len(train))), test), 2: (train.subset(np.arange(len(train))), test)}
+    lazy = run_ageing(same, AgeingConfig(k=3, fill=-100.0, cell_m=4.0))
+    assert [m.recollected for m in lazy] == [0, 0, 0]
+    assert lazy[2].refreshed_p75 == lazy[2].fixed_p75
+    eager = run_ageing(same, AgeingConfig(k=3, fill=-100.0, cell_m=4.0, strategy="worst"))
+    assert eager[1].recollected == int(0.2 * len(train))

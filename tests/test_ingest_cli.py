@@ -53,6 +53,14 @@ def test_acceptance_commands_subprocess(shared_data, survey_dir, tmp_path):
     info = json.loads(r.stdout)
     assert info["fingerprints"] == 1957 and info["access_points"] == 256  # 2 of 258 columns are empty
     assert info["stored_access_points"] == 258 and len(info["surveys"]) == 1 and info["versions"][0]["current"]
+    import csv
+
+    rows = list(csv.reader(open(eq, newline="")))
+    heard = {b: sum(1 for r in rows[1:] if r[4 + j]) for j, b in enumerate(rows[0][4:])}
+    top = info["ap_coverage"][0]
+    assert top["fingerprints"] == max(heard.values()) == heard[top["bssid"]]
+    assert top["coverage"] == pytest.approx(top["fingerprints"] / 1957)
+    assert info["readings"] == sum(heard.values())
     out = tmp_path / "out.csv"
     r = subprocess.run(exe + ["export", "--site", "equad", "--data-dir", str(dd), "--format", "dungeon-csv", "-o", str(out)],
                        capture_output=True, text=True)

@@ -44,8 +44,9 @@ def test_later_survey_aligned_to_truth(aligned, capsys):
         members = st.members()
         assert st.current_version() == 2
     rot, trans = al.transform_error(t, truth)
-    print(f"\nsimulated later survey: rotation error {rot:.2f} deg, translation error {trans:.2f} m "
-          f"(fitness {s['meta']['alignment']['fitness']:.2f}, decided by {s['meta']['alignment']['decided_by']})")
+    with capsys.disabled():
+        print(f"\nsimulated later survey: rotation error {rot:.2f} deg, translation error {trans:.2f} m "
+              f"(fitness {s['meta']['alignment']['fitness']:.2f}, decided by {s['meta']['alignment']['decided_by']})")
     assert s["frame"] == "site"
     assert rot < 2.0 and trans < 0.6
     np.testing.assert_allclose(after.positions, al.apply(t, before.positions), atol=1e-9)

@@ -129,3 +129,10 @@ def test_boot_offset_recovers_last_seen_times(tmp_path):
     # an upper bound on boot time: never early, and late by at most the bound the reader declares
     assert 0 <= cap.boot_offset_s - boot <= cap.boot_offset_uncertainty_s
     assert np.isfinite([s.time for s in cap.scans]).all()
+
+
+def test_clocks_falling_back_is_not_time_going_backwards(tmp_path):
+    a = ROW17.replace("2023-12-06 22:25:15", "2023-11-05 01:59:59")
+    b = ROW17.replace("2023-12-06 22:25:15", "2023-11-05 01:00:00").replace(",5000000000,", ",5001000000,")
+    cap = get_reader("wifi-csv").read(_write(tmp_path, [HEADER17 + ",", a, b]), tz=TZ)
+    assert cap.ticks[1].time - cap.ticks[0].time == 1.0

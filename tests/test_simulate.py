@@ -271,3 +271,21 @@ def test_readers_accept_simulator_output(scenario):
     cap = get_reader("wifi-csv").read(d.wifi_csv, tz="America/New_York")
     scans = np.load(d.truth / "scans.npz")
     assert abs(len(cap.scans) - len(scans["times"])) <= 2
+
+
+def test_short_rows_for_old_phones(tmp_path):
+    """12-value rows (SDK < 33) keep the trailing comma and are read by the product's reader."""
+    from dungeon.recordings.base import get_reader
+    from dungeon.simulate.writers import scan_times, write_wifi_csv
+
+    rng = np.random.default_rng(0)
+    st = scan_times(1.7e9, 1.7e9 + 30, rng)
+    rssi = np.where(rng.random((len(st), 3)) < 0.8, rng.integers(-90, -40, (len(st), 3)), np.nan)
+    path, ticks = write_wifi_csv(tmp_path, 1.7e9, 1.7e9 + 30, st, rssi, ["aa:bb:cc:dd:ee:01", "aa:bb:cc:dd:ee:02", "aa:bb:cc:dd:ee:03"],
+                                 ["A", "", "B"], np.array([2412, 5180, 2437]), rng, full_width=False)
+    lines = path.read_text().splitlines()
+    assert lines[0] == HEADER17
+    assert {len(x.split(",")) for x in lines[1:]} == {13} and all(x.endswith(",") for x in lines[1:])
+    cap = get_reader("wifi-csv").read(path, tz="America/New_York")
+    assert abs(len(cap.scans) - len(st)) <= 1
+    assert ticks.repeated_rows > 0

@@ -26,20 +26,20 @@ JsonOpt = typer.Option(False, "--json", help="Print one JSON object instead of t
 def report_error(exc: BaseException) -> int:
     """Print an error as one clear line on stderr and return its exit code."""
     if isinstance(exc, DungeonError):
-        console.print(f"[bold red]error:[/] {exc.describe()}", highlight=False)
+        console.print(f"[bold red]error:[/] {exc.describe()}", highlight=False, soft_wrap=True)
         return exc.exit_code
     if isinstance(exc, click.exceptions.Abort):
         console.print("[red]aborted[/]")
         return 130
     if isinstance(exc, click.ClickException):
-        console.print(f"[bold red]error:[/] {exc.format_message()}", highlight=False)
+        console.print(f"[bold red]error:[/] {exc.format_message()}", highlight=False, soft_wrap=True)
         return exc.exit_code or 2
     if isinstance(exc, KeyboardInterrupt):
         return 130
     if isinstance(exc, (FileNotFoundError, IsADirectoryError, PermissionError)):
-        console.print(f"[bold red]error:[/] {exc.filename}: {exc.strerror}", highlight=False)
+        console.print(f"[bold red]error:[/] {exc.filename}: {exc.strerror}", highlight=False, soft_wrap=True)
         return 2
-    console.print(f"[bold red]internal error:[/] {type(exc).__name__}: {exc}", highlight=False)
+    console.print(f"[bold red]internal error:[/] {type(exc).__name__}: {exc}", highlight=False, soft_wrap=True)
     return 70
 
 

@@ -155,3 +155,64 @@ def _p(v: Any) -> str:
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
     app.command("evaluate")(evaluate)
+    app.command("benchmark")(benchmark)
+
+
+def benchmark(
+    only: Optional[str] = typer.Option(None, "--only", help="Comma-separated subset: uji,uji-longterm,ms,equad."),
+    shared: Optional[Path] = typer.Option(None, "--data", envvar="DUNGEON_SHARED_DATA",
+                                          help="Folder of the public datasets (default ../shared/data)."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Write one report folder per protocol here."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Run the standard protocols on the public datasets and print one table per protocol."""
+    import os
+
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    from dungeon.evaluation import protocols
+    from dungeon.evaluation.report import write_report
+
+    names = [n.strip() for n in only.split(",")] if only else list(protocols.PROTOCOLS)
+    bad = [n for n in names if n not in protocols.PROTOCOLS]
+    if bad:
+        raise ConfigError(f"unknown protocol {bad[0]!r}: expected one of {', '.join(protocols.PROTOCOLS)}",
+                          field="only")
+    if shared is not None:
+        os.environ["DUNGEON_SHARED_DATA"] = str(shared)
+    results = []
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                  console=console, transient=True) as prog:
+        task = prog.add_task("benchmark", total=None)
+        for n in names:
+            results.append(protocols.PROTOCOLS[n](progress=lambda msg: prog.update(task, description=msg)))
+    if report is not None:
+        for r in results:
+            errors, times = r.series()
+            write_report(report / r.name, [dict(row, config=f"{row['split']} | {row['label']}") for row in r.rows],
+                         errors, times, title=r.title, extra={"notes": r.notes})
+    if as_json:
+        print_json({"protocols": [r.to_dict() for r in results]})
+        return
+    for r in results:
+        _print_protocol(r)
+
+
+def _print_protocol(r: Any) -> None:
+    from rich.table import Table
+
+    h = r.headline
+    t = Table(title=r.title, caption="; ".join(r.notes) or None)
+    for c in ("split", "configuration", "n", f"{h} (m)", "reference", "mean 2-D", "median 2-D",
+              "p75 2-D", "mean 3-D", "floor %", "bldg %", "inside u %"):
+        t.add_column(c, justify="left" if c in ("split", "configuration") else "right")
+    base: dict[str, float] = {}
+    for row in r.rows:
+        if row["label"] in ("1-NN", "9-NN") and row["split"] not in base:
+            base[row["split"]] = row[h]
+    for row in r.rows:
+        ref = row.get("reference", {}).get(h)
+        t.add_row(row["split"], row["label"], str(row["n"]), _f(row[h]), "" if ref is None else f"{ref:.2f}",
+                  _f(row["mean_2d"]), _f(row["median_2d"]), _f(row["p75_2d"]), _f(row["mean_3d"]),
+                  _p(row["floor_hit_rate"]), _p(row["building_hit_rate"]), _p(row.get("coverage_measured")))
+    out.print(t)

@@ -110,6 +110,8 @@ def ageing(
     keep_old: bool = typer.Option(False, "--keep-old", help="Merge: add re-collected fingerprints without superseding."),
     cell: float = typer.Option(2.0, "--cell", help="Area size (m) used to choose what to re-collect."),
     correct: bool = typer.Option(True, "--correct/--no-correct", help="Apply the per-AP shifts the re-collection reveals to the kept old fingerprints."),
+    strategy: str = typer.Option("decay", "--strategy", help="decay: only areas whose error grew (largest growth first); worst: the worst areas."),
+    min_decay: float = typer.Option(1.0, "--min-decay", help="With --strategy decay: growth of an area's expected error (m) that triggers a refresh."),
     k: int = typer.Option(9, "--k", help="Neighbours of the k-NN (protocol: 9)."),
     fill: float = typer.Option(-105.0, "--fill", help="dBm for a missing reading (protocol: -105)."),
     simulated: Optional[str] = typer.Option(None, "--simulated", help="Instead of DATA: simulate these days from the radio model, e.g. 0,1,2,10,20."),
@@ -126,7 +128,8 @@ def ageing(
     from dungeon.fingerprints.merge import MergePolicy
     from dungeon.freshness.ageing import AgeingConfig, ageing_study, plot_ageing
 
-    cfg = AgeingConfig(budget=budget, cell_m=cell, correct=correct, k=k, fill=fill, policy=MergePolicy(
+    cfg = AgeingConfig(budget=budget, cell_m=cell, correct=correct, k=k, fill=fill, strategy=strategy,
+                       min_decay_m=min_decay, policy=MergePolicy(
         radius_m=radius, min_age_gap_s=1e15 if keep_old else 86400.0, max_radius_m=max(10.0, radius))).validate()
     from dungeon.errors import ConfigError
 

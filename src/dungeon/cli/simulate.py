@@ -62,6 +62,7 @@ def register(app: typer.Typer) -> None:
         symmetric: bool = typer.Option(False, "--symmetric", help="A perfectly symmetric building (hard for alignment)."),
         fps: float = typer.Option(10.0, "--fps", help="Camera records per second (the real app: 60)."),
         tz: str = typer.Option("America/New_York", "--tz", help="Time zone of the phone's write_time."),
+        short_rows: bool = typer.Option(False, "--short-rows", help="Write 12-value rows (Android SDK < 33 phones)."),
         realism: bool = typer.Option(False, "--realism", help="Print simulated vs real statistics instead (no files)."),
         json_out: bool = JsonOpt,
     ) -> None:
@@ -79,7 +80,7 @@ def register(app: typer.Typer) -> None:
             sc = simulate_scenario(
                 out_dir, seed=seed, days=day_list, minutes=minutes, test_minutes=test_minutes,
                 building={"width": width, "depth": depth, "floors": floors, "symmetric": symmetric},
-                walk={"fps": fps}, tz=tz, progress=_Bars(p),
+                walk={"fps": fps}, tz=tz, full_width=not short_rows, progress=_Bars(p),
             )
         secs = time.perf_counter() - t0
         rows = [

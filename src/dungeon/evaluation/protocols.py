@@ -58,6 +58,20 @@ class ProtocolResult:
         self.times[f"{split} {label}"] = ev.times
         return row
 
+    def series(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Errors and times per curve for plots (long-term: one curve per config and map)."""
+        if self.name != "uji-longterm":
+            return self.errors, self.times
+        errs: dict[str, list] = {}
+        tims: dict[str, list] = {}
+        for row in self.rows:
+            key = f"{row['label']} {row['map']} map"
+            name = f"{row['split']} {row['label']}"
+            errs.setdefault(key, []).append(self.errors[name])
+            tims.setdefault(key, []).append(self.times[name])
+        return ({k: np.concatenate(v) for k, v in errs.items()},
+                {k: np.concatenate(v) for k, v in tims.items()})
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (rows only)."""
         return {"name": self.name, "title": self.title, "headline": self.headline,

@@ -44,12 +44,13 @@ def _pct(v: Any) -> str:
 
 
 def write_report(out_dir: str | Path, rows: Sequence[dict[str, Any]],
-                 errors: dict[str, np.ndarray], times: np.ndarray | None = None,
+                 errors: dict[str, np.ndarray], times: np.ndarray | dict[str, np.ndarray] | None = None,
                  title: str = "Localization error", extra: dict[str, Any] | None = None) -> Path:
     """Write ``table.md``, ``table.json``, ``cdf.png`` (and ``error_over_time.png``) into a folder.
 
     ``errors`` maps configuration name -> per-query horizontal-or-3-D error (NaN = unknown);
-    ``times`` (UTC s per query, same order) enables the error-over-time plot.
+    ``times`` (UTC s per query, same order; or one array per curve) enables the error-over-time
+    plot when any time is known.
     """
     import matplotlib
 
@@ -77,13 +78,16 @@ def write_report(out_dir: str | Path, rows: Sequence[dict[str, Any]],
     fig.tight_layout()
     _save(fig, out / "cdf.png")
     plt.close(fig)
-    if times is not None and np.isfinite(times).any():
+    tmap = times if isinstance(times, dict) else {n: times for n in errors} if times is not None else {}
+    if any(t is not None and np.isfinite(np.asarray(t, dtype=float)).any() for t in tmap.values()):
         import matplotlib.dates as mdates
         from datetime import datetime, timezone
 
-        t = np.asarray(times, dtype=float)
         fig, ax = plt.subplots(figsize=(7, 4))
         for name, e in errors.items():
+            if tmap.get(name) is None:
+                continue
+            t = np.asarray(tmap[name], dtype=float)
             ok = np.isfinite(t) & np.isfinite(e)
             order = np.argsort(t[ok])
             tt = [datetime.fromtimestamp(x, tz=timezone.utc) for x in t[ok][order]]

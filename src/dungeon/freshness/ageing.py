@@ -6,12 +6,21 @@ of the neighbours, 75th percentile of the 2-D error):
 
 - **fixed**: the month-01 map, never updated;
 - **refreshed**: the previous month's refreshed map, plus at most ``budget`` of month m's training
-  fingerprints, merged with :func:`dungeon.fingerprints.merge.plan_merge` (they supersede older
-  fingerprints within ``policy.radius_m``). *Which* fingerprints are re-collected is chosen by the
-  product before month m's data is looked at: the previous month's test scans are localized against
-  the previous refreshed map (:func:`dungeon.freshness.changes.area_errors`), and the areas with the
-  worst expected error are re-walked first; month m's test set is never used to choose;
+  fingerprints. *Which* are re-collected is chosen by the product before month m's data is looked
+  at: the previous month's test scans (a check walk with known positions) are localized against
+  the previous refreshed map and pooled per grid cell (:func:`dungeon.freshness.changes.area_errors`).
+  Strategy ``decay`` (default) re-walks only cells whose expected error grew by ``min_decay_m``
+  since the map was new (month 01's check scans against month 01's map), largest growth first, so
+  a map that has not aged costs nothing; ``worst`` spends the budget on the worst cells. The
+  re-collected fingerprints supersede older ones within ``policy.radius_m``
+  (:func:`dungeon.fingerprints.merge.plan_merge`), and with ``correct`` the per-AP changes they
+  reveal (co-located pairs: consistent median shift, disappeared APs) are applied to the kept old
+  fingerprints too (:func:`correct_old`); month m's test set is never used to choose;
 - **same month**: a full map of month m (``m/trn01``).
+
+``floor_hit_rate`` in the output is the fixed map's (the protocol's ageing figure); the refreshed
+and same-month maps' rates are given beside it. Simulated multi-day scenarios run through the same
+code (:mod:`dungeon.freshness.simulated`), with days in place of months.
 """
 
 from __future__ import annotations
@@ -45,6 +54,10 @@ class AgeingConfig:
     #: (median shift of co-located pairs added; disappeared APs removed): see ``correct_old``
     correct: bool = True
     min_correction_db: float = 2.0
+    #: 'decay': re-collect only areas whose expected error grew by ``min_decay_m`` since the map
+    #: was new (largest growth first); 'worst': the worst areas, whatever their history
+    strategy: str = "decay"
+    min_decay_m: float = 1.0
     policy: MergePolicy = field(default_factory=lambda: MergePolicy(radius_m=1.0, min_age_gap_s=86400.0))
 
     def validate(self) -> "AgeingConfig":
@@ -54,6 +67,8 @@ class AgeingConfig:
                               "of a month's training fingerprints, e.g. 0.2", field="budget")
         if self.k < 1:
             raise ConfigError(f"k={self.k} must be at least 1", field="k")
+        if self.strategy not in ("decay", "worst"):
+            raise ConfigError(f"strategy {self.strategy!r}: expected 'decay' or 'worst'", field="strategy")
         if self.cell_m <= 0:
             raise ConfigError(f"cell_m={self.cell_m} must be positive", field="cell_m")
         self.policy.validate()
@@ -143,50 +158,73 @@ def _with_ids(t: FingerprintTable, month: int) -> FingerprintTable:
     return t
 
 
+def area_expected(
+    db: FingerprintTable, verification: FingerprintTable, config: AgeingConfig
+) -> dict[tuple[int, int, int], float]:
+    """(floor, i, j) grid cell -> expected error of ``verification`` scans localized against ``db``."""
+    located = knn_locate(db, verification, k=config.k, fill=config.fill)
+    res = errors_2d(located, verification)
+    ok = np.isfinite(res)
+    params = ChangeParams(cell_m=config.cell_m, k=config.k, fill=config.fill)
+    areas = area_errors(db, verification.positions[ok], verification.floors[ok], res[ok],
+                        (located.floors == verification.floors)[ok], params)
+    return {(a.floor, int(round(a.x0 / config.cell_m)), int(round(a.y0 / config.cell_m))): a.expected_m
+            for a in areas if a.expected_m is not None}
+
+
 def choose_refresh(
     current: FingerprintTable,
     verification: FingerprintTable,
     candidates: FingerprintTable,
     budget: float,
     config: AgeingConfig,
+    baseline: dict[tuple[int, int, int], float] | None = None,
 ) -> np.ndarray:
-    """Rows of ``candidates`` to re-collect: whole areas, worst expected error first, within budget.
+    """Rows of ``candidates`` to re-collect: whole areas in order of need, within ``budget``.
 
     ``verification`` are scans with known positions taken *before* the refresh (e.g. last month's
-    check walk); their residual against ``current`` ranks the areas.
+    check walk); their residual against ``current`` gives each area's expected error. With
+    ``baseline`` (the same per area when the map was new) and strategy ``decay``, only areas whose
+    error grew by at least ``config.min_decay_m`` are re-collected, largest growth first (so a map
+    that has not aged costs nothing); strategy ``worst`` takes the worst areas whatever their history.
     """
     limit = int(np.floor(budget * len(candidates) + 1e-9))
     if limit <= 0:
         return np.zeros(0, dtype=np.int64)
-    located = knn_locate(current, verification, k=config.k, fill=config.fill)
-    res = errors_2d(located, verification)
-    params = ChangeParams(cell_m=config.cell_m, k=config.k, fill=config.fill)
-    areas = [a for a in area_errors(current, verification.positions, verification.floors, res,
-                                    located.floors == verification.floors, params) if a.scans > 0]
-    areas.sort(key=lambda a: a.rank)
+    now = area_expected(current, verification, config)
+    if config.strategy == "decay" and baseline is not None:
+        need = {c: e - baseline[c] for c, e in now.items() if c in baseline}
+        need = {c: v for c, v in need.items() if v >= config.min_decay_m}
+    else:
+        need = now
+    order = sorted(need, key=lambda c: (-need[c], c))
     cell = np.floor(candidates.positions[:, :2] / config.cell_m).astype(np.int64)
     chosen: list[int] = []
-    for a in areas:
-        ci, cj = int(round(a.x0 / config.cell_m)), int(round(a.y0 / config.cell_m))
-        rows = np.flatnonzero((candidates.floors == a.floor) & (cell[:, 0] == ci) & (cell[:, 1] == cj))
+    for f, ci, cj in order:
         room = limit - len(chosen)
         if room <= 0:
             break
+        rows = np.flatnonzero((candidates.floors == f) & (cell[:, 0] == ci) & (cell[:, 1] == cj))
         chosen.extend(rows[:room].tolist())
     return np.asarray(sorted(chosen), dtype=np.int64)
 
 
 def correct_old(old: FingerprintTable, fresh: FingerprintTable, min_db: float = 2.0,
                 params: ChangeParams | None = None, min_pairs: int = 10,
-                min_agreement: float = 0.8) -> FingerprintTable:
+                min_agreement: float = 0.8, min_spread_m: float = 5.0) -> FingerprintTable:
     """``old`` with each AP's change (seen by ``fresh``, co-located pairs) applied everywhere.
 
     An AP's median shift is added to all old readings of it when at least ``min_db`` in size,
     seen in at least ``min_pairs`` pairs of which ``min_agreement`` agree in sign (a transmit
     power change acts on the whole field; a local change does not pass the test); an AP that
-    disappeared is removed from the old fingerprints. Moved APs are left alone.
+    disappeared is removed from the old fingerprints. Moved APs are left alone. Nothing is
+    corrected when the fresh fingerprints span less than ``min_spread_m`` (one spot cannot tell a
+    global change from a local one).
     """
     from dungeon.freshness.changes import ap_changes
+
+    if len(fresh) == 0 or np.linalg.norm(np.ptp(fresh.positions[:, :2], axis=0)) < min_spread_m:
+        return old
 
     changes, _ = ap_changes(old, fresh, params)
     rssi = old.rssi.copy()
@@ -232,12 +270,14 @@ def run_ageing(
     first = keys[0]
     fixed = train[first]
     refreshed = fixed
+    # each area's expected error when the map was new: the first period's check scans
+    baseline = area_expected(fixed, test[first], config) if config.strategy == "decay" else None
     out: list[MonthResult] = []
     for n, m in enumerate(keys):
         chosen = np.zeros(0, dtype=np.int64)
         if m != first:
             prev = keys[n - 1]
-            chosen = choose_refresh(refreshed, test[prev], train[m], config.budget, config)
+            chosen = choose_refresh(refreshed, test[prev], train[m], config.budget, config, baseline)
             if len(chosen):
                 fresh = train[m].subset(chosen)
                 if config.correct:

@@ -500,9 +500,14 @@ def _topk(D: np.ndarray, k: int) -> np.ndarray:
     out = np.take_along_axis(part, np.argsort(vals, axis=1, kind="stable"), axis=1)
     kth = vals.max(axis=1)
     ties = np.flatnonzero((D <= kth[:, None]).sum(axis=1) > k)
-    for i in ties:  # the k-th value is shared with rows outside the partition: take the first
-        cand = np.flatnonzero(D[i] <= kth[i])
-        out[i] = cand[np.argsort(D[i, cand], kind="stable")[:k]]
+    if len(ties):  # the k-th value is shared with rows outside the partition: take the first rows
+        Dt = D[ties]
+        rr, cc = np.nonzero(Dt <= kth[ties, None])
+        order = np.lexsort((cc, Dt[rr, cc], rr))
+        rr, cc = rr[order], cc[order]
+        rank = np.arange(len(rr)) - np.searchsorted(rr, np.arange(len(ties)))[rr]
+        sel = rank < k
+        out[ties[rr[sel]], rank[sel]] = cc[sel]
     return out
 
 

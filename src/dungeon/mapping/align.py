@@ -438,11 +438,15 @@ def align_survey(
             store.set_fingerprint_positions(own.ids, apply(t, own.positions))
         if publish and len(own):
             version = _merge_or_publish(store, int(survey_id), own.ids)
+        step("site cloud and floor plan")
+        merged = sc.extend_site_cloud(store, apply(t, src), from_survey=int(survey_id))
+        plans = sc.refresh_floorplans(store, merged)
     return {
         "survey": int(survey_id), "reference_survey": int(ref["id"]), "transform": t.tolist(),
         "yaw_deg": result.yaw_deg, "translation": t[:3, 3].tolist(), "fitness": result.fitness,
         "rmse": result.rmse, "decided_by": result.decided_by, "wifi_residual_m": result.wifi_residual_m,
         "hypotheses": len(result.hypotheses), "fingerprints_moved": int(len(own)), "version": version,
+        "site_cloud_points": int(len(merged)), "floorplans": plans,
     }
 
 

@@ -85,6 +85,7 @@ class Fragment:
     reference: list  # 4x4 fragment-to-world (drifted, as reported)
     n_frames: int
     n_points: int
+    reference_frame: int = -1  # recording frame index whose position is the fragment origin
 
     @property
     def reference_matrix(self) -> np.ndarray:
@@ -236,7 +237,9 @@ def build_fragment(cache_folder: str, window: Window, out_folder: str, cfg: Frag
     tmp = out / f".fragment_{window.id:04d}.tmp.ply"
     o3d.io.write_point_cloud(str(tmp), pcd)
     tmp.replace(path)
-    frag = Fragment(window.id, window, str(path), ref.tolist(), window.hi - window.lo, len(pcd.points))
+    mid = window.lo + (window.hi - window.lo) // 2
+    frag = Fragment(window.id, window, str(path), ref.tolist(), window.hi - window.lo, len(pcd.points),
+                    int(cache.indices[mid]))
     (out / f"fragment_{window.id:04d}.json").write_text(json.dumps(_frag_json(frag)))
     return frag
 

@@ -37,6 +37,9 @@ class GraphConfig:
     hypotheses: int = 4
     prior_floor_m: float = 1.0
     gate_sigmas: float = 3.0
+    max_loop_residual_m: float = 0.3
+    max_loop_residual_deg: float = 1.5
+    max_odometry_sigmas: float = 3.0
     ambiguity_ratio: float = 0.9
     min_fitness: float = 0.25
     max_rmse_m: float = 0.08
@@ -320,9 +323,8 @@ def odometry_information(distance_m: float, dt_s: float, cfg: GraphConfig) -> np
     return np.diag(1.0 / sig ** 2)
 
 
-def optimize(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
-             loops: list[PairResult], cfg: GraphConfig) -> tuple[list[np.ndarray], dict]:
-    """Open3D LM pose-graph optimization; returns optimized fragment-to-world poses and stats."""
+def _solve(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
+           loops: list[PairResult], cfg: GraphConfig) -> list[np.ndarray]:
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -333,11 +335,9 @@ def optimize(references: list[np.ndarray], odometry: list[tuple[int, int, np.nda
         meas = invert(references[j]) @ references[i]
         g.edges.append(reg.PoseGraphEdge(i, j, meas, info, uncertain=False))
     for lp in loops:
-        if lp.accepted:
-            g.edges.append(reg.PoseGraphEdge(lp.source, lp.target, np.asarray(lp.transformation),
-                                             np.asarray(lp.information), uncertain=True))
-    n_loops = sum(1 for lp in loops if lp.accepted)
-    if n_loops:
+        g.edges.append(reg.PoseGraphEdge(lp.source, lp.target, np.asarray(lp.transformation),
+                                         np.asarray(lp.information), uncertain=False))
+    if loops:
         opt = reg.GlobalOptimizationOption(
             max_correspondence_distance=cfg.icp_distances_m[-1],
             edge_prune_threshold=cfg.edge_prune_threshold,
@@ -345,7 +345,59 @@ def optimize(references: list[np.ndarray], odometry: list[tuple[int, int, np.nda
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
             reg.global_optimization(g, reg.GlobalOptimizationLevenbergMarquardt(),
                                     reg.GlobalOptimizationConvergenceCriteria(), opt)
-    kept = sum(1 for e in g.edges if e.uncertain)
-    poses = [np.asarray(n.pose) for n in g.nodes]
-    return poses, {"nodes": len(poses), "odometry_edges": len(odometry), "loop_edges": n_loops,
-                   "loop_edges_kept": kept}
+    return [np.asarray(n.pose) for n in g.nodes]
+
+
+def loop_residual(lp: PairResult, poses: list[np.ndarray]) -> tuple[float, float]:
+    """(metres in the directions the loop constrains, degrees) by which ``poses`` violate a loop."""
+    from scipy.spatial.transform import Rotation
+
+    e = invert(np.asarray(lp.transformation)) @ invert(poses[lp.target]) @ poses[lp.source]
+    info_t = np.asarray(lp.information)[3:, 3:]
+    w, v = np.linalg.eigh(info_t)
+    keep = v[:, w > 1e-9 * max(w.max(), 1e-30)]
+    t = keep.T @ e[:3, 3]
+    ang = float(np.degrees(np.linalg.norm(Rotation.from_matrix(e[:3, :3]).as_rotvec())))
+    return float(np.linalg.norm(t)), ang
+
+
+def odometry_strain(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
+                    poses: list[np.ndarray]) -> float:
+    """Largest Mahalanobis distance (sigmas of the drift model) by which ``poses`` bend an odometry edge."""
+    worst = 0.0
+    for i, j, info in odometry:
+        meas = invert(references[j]) @ references[i]
+        e = invert(meas) @ invert(poses[j]) @ poses[i]
+        r = e[:3, :3]
+        v = np.array([(r[2, 1] - r[1, 2]) / 2, (r[0, 2] - r[2, 0]) / 2, (r[1, 0] - r[0, 1]) / 2, *e[:3, 3]])
+        worst = max(worst, float(np.sqrt(max(v @ info @ v, 0.0))))
+    return worst
+
+
+def optimize(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
+             loops: list[PairResult], cfg: GraphConfig) -> tuple[list[np.ndarray], dict]:
+    """Open3D LM pose-graph optimization with a consistency check on the loops.
+
+    Verified loops are added best-fitting first; after each, the graph is re-solved and the loop
+    is dropped (``reason`` set) if it or an earlier loop is left violated by more than
+    ``max_loop_residual_m`` / ``max_loop_residual_deg``: two loops that cannot both hold mean
+    one of them is an alias. Returns the fragment-to-world poses and counts.
+    """
+    cands = sorted((lp for lp in loops if lp.accepted), key=lambda lp: -lp.fitness)
+    kept: list[PairResult] = []
+    poses = [np.asarray(r, float) for r in references]
+    for lp in cands:
+        trial = _solve(references, odometry, kept + [lp], cfg)
+        res = [loop_residual(x, trial) for x in kept + [lp]]
+        res_m, res_deg = max(r[0] for r in res), max(r[1] for r in res)
+        strain = odometry_strain(references, odometry, trial)
+        if res_m > cfg.max_loop_residual_m or res_deg > cfg.max_loop_residual_deg \
+                or strain > cfg.max_odometry_sigmas:
+            lp.accepted = False
+            lp.reason = (f"inconsistent with the other edges (loops off by {res_m:.2f} m, "
+                         f"{res_deg:.1f} deg; odometry bent {strain:.1f} sigma)")
+            continue
+        kept.append(lp)
+        poses = trial
+    return poses, {"nodes": len(poses), "odometry_edges": len(odometry), "loop_edges": len(cands),
+                   "loop_edges_kept": len(kept)}

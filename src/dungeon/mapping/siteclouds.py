@@ -143,3 +143,24 @@ def site_cloud(store: "SiteStore", **kw: Any) -> np.ndarray:
     store.put_asset(SITE_CLOUD, qc.ply_bytes(pts), "application/x-ply",
                     meta={"frame": "site", "from_survey": int(ref["id"])})
     return pts
+
+
+def extend_site_cloud(store: "SiteStore", points_site: np.ndarray, *, voxel: float = 0.05,
+                      from_survey: int | None = None) -> np.ndarray:
+    """Add aligned points (site frame) to the site cloud (voxel-averaged); the new cloud."""
+    acc = qc.VoxelAccumulator(voxel)
+    acc.add(site_cloud(store))
+    acc.add(np.asarray(points_site, float))
+    pts = acc.points()
+    _, _, meta = store.get_asset(SITE_CLOUD)
+    merged = sorted(set(meta.get("merged_surveys", [])) | ({int(from_survey)} if from_survey is not None else set()))
+    store.put_asset(SITE_CLOUD, qc.ply_bytes(pts), "application/x-ply", meta={**meta, "merged_surveys": merged})
+    return pts
+
+
+def refresh_floorplans(store: "SiteStore", points_site: np.ndarray | None = None, px_per_m: float = 10.0) -> list[str]:
+    """Rebuild the site's floor plans from its cloud; the asset names written."""
+    from dungeon.mapping.floorplan import floorplan_from_cloud, save_to_site
+
+    pts = site_cloud(store) if points_site is None else points_site
+    return save_to_site(store, floorplan_from_cloud(pts, px_per_m=px_per_m, frame="site"))

@@ -227,7 +227,7 @@ class WifiCsvReader:
                 r = _parse_row(text, lineno, p, zi, cache)
                 if prev is not None and r.write_utc < prev:
                     later = _second_fold(r, zi)  # the repeated hour when clocks fall back
-                    if later is not None and later >= prev:
+                    if later is not None and later.write_utc >= prev:
                         r = later
                 if prev is not None and r.write_utc < prev:
                     raise InputError(
