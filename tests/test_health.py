@@ -149,6 +149,8 @@ def test_merge_refuses_survey_far_from_the_site(site, capsys):
         st.add_fingerprints(far, _moved(field(grid(0, 10, 0, 10, 2.0), t=T0 + DAY), 200.0))
     code = main(["merge", "--site", "lab", "--data-dir", str(site), "--survey", str(far)])
     assert code == 4 and "does not overlap" in capsys.readouterr().err
+    code = main(["health", "--site", "lab", "--data-dir", str(site), "--survey", str(far)])
+    assert code == 4 and "does not overlap" in capsys.readouterr().err
     with SiteStore.open(site, "lab", readonly=True) as st:
         assert len(st.versions()) == 1
 

@@ -166,3 +166,26 @@ def test_uji_reference_1nn_and_best(uji) -> None:
     inside = (eb <= best["uncertainty_m"]).mean()
     assert 0.6 <= inside <= 0.85, inside
     assert paper_localizer().get_params()["fill"] == -100.0
+
+
+@pytest.mark.parametrize("params", [
+    dict(k=1, fill=-105),
+    dict(k=5, weights="distance", transform="exponential", alpha=30, restrict_to_vote=True,
+         drop_empty_rows=True),
+    dict(k=3, p=1.0, transform="powed"),
+])
+def test_single_query_path_equals_batch(small, params) -> None:
+    train, test = small
+    loc = KNNLocalizer(**params).fit(train)
+    batch = loc.predict(test)
+    scans = test.scans()
+    for i in range(0, len(scans), 5):
+        one = loc.predict_one(scans[i])
+        b = batch[i]
+        assert one.known == b.known
+        np.testing.assert_allclose(one.position, b.position, rtol=1e-9)
+        assert (one.floor, one.building) == (b.floor, b.building)
+        assert [n.fingerprint_id for n in one.neighbours] == [n.fingerprint_id for n in b.neighbours]
+        np.testing.assert_allclose([n.weight for n in one.neighbours], [n.weight for n in b.neighbours])
+        assert one.uncertainty_m == pytest.approx(b.uncertainty_m, rel=1e-9)
+        assert one.uncertainty_m > 0

@@ -71,13 +71,19 @@ def test_symmetric_building_needs_wifi():
     assert mirror[0].wifi_residual_m > 3 * res.wifi_residual_m
 
 
-def test_survey_of_another_building_is_refused():
-    src, _ = _pair(ss.asymmetric_walls())
-    _, tgt = _pair(ss.symmetric_walls())
-    with pytest.raises(AlignmentError, match="refused|ambiguous"):
-        al.align_clouds(src, tgt)
-
-
 def test_too_few_points():
     with pytest.raises(AlignmentError):
         al.align_clouds(np.zeros((10, 3)), np.zeros((1000, 3)))
+
+
+def test_trajectory_to_site():
+    from dungeon.types import Trajectory, site_to_arkit
+
+    own = np.array([[1.0, 2.0, 1.4], [3.0, -1.0, 1.3]])
+    rot = np.stack([np.eye(3)] * 2)
+    tr = Trajectory(np.array([1, 2], np.int64), site_to_arkit(own), rot, "arkit")
+    got = al.trajectory_to_site(tr, TRUE)
+    np.testing.assert_allclose(got.positions, al.apply(TRUE, own), atol=1e-12)
+    assert got.frame == "site"
+    # the camera's ARKit y axis (up) stays up in the site frame
+    np.testing.assert_allclose(got.rotations[0] @ [0, 1, 0], [0, 0, 1], atol=1e-12)

@@ -12,6 +12,7 @@ from dungeon.cli import main
 from dungeon.errors import AlignmentError, ConflictError
 from dungeon.fingerprints.store import SiteStore
 from dungeon.mapping import align as al
+from dungeon.mapping import floorplan as fp
 from dungeon.mapping import quickcloud as qc
 from dungeon.mapping import siteclouds as sc
 from dungeon.mapping import synthscene as ss
@@ -51,6 +52,18 @@ def test_later_survey_aligned_to_truth(aligned, capsys):
     assert rot < 2.0 and trans < 0.6
     np.testing.assert_allclose(after.positions, al.apply(t, before.positions), atol=1e-9)
     assert np.isin(after.ids, members).any()
+    # the site's floor plan now comes from both clouds; drawn in the site frame, it matches the true walls
+    with SiteStore.open(d, "sim") as st:
+        plans = fp.load_from_site(st)
+    b_to_site = np.linalg.inv(sim.site_to_building(root))
+    walls_b = fp.walls_from_json(sim.day_paths(root, 0)[2] / "walls.json")
+    walls = np.hstack([al.apply(b_to_site, np.column_stack([walls_b[:, :2], np.zeros(len(walls_b))]))[:, :2],
+                       al.apply(b_to_site, np.column_stack([walls_b[:, 2:], np.zeros(len(walls_b))]))[:, :2]])
+    agree = fp.floorplan_agreement(plans[0], walls)
+    with capsys.disabled():
+        print(f"site floor plan after alignment (day 0 + day 1 clouds) vs true walls: precision "
+              f"{agree['precision']:.2f}, median distance {agree['median_dist_m']:.3f} m")
+    assert len(plans) == 1 and agree["precision"] > 0.7 and agree["median_dist_m"] < 0.15
     # aligning again is refused (already in the site frame), with one clear line and exit code 4
     code = main(["align", "--site", "sim", "--survey", str(ids[1]), "--data-dir", str(d)])
     err = capsys.readouterr().err
@@ -87,15 +100,17 @@ def test_localization_on_a_later_day_with_and_without_alignment(aligned):
     assert figs["day 0 + day 1 aligned"].mean() < figs["day 0 only"].mean() + 0.5
 
 
-def test_survey_of_another_building_is_refused_and_nothing_stored(tmp_path, aligned):
+def test_survey_of_another_building_is_refused_and_nothing_stored(tmp_path, aligned, capsys):
     root, _, _, _, site_cloud = aligned
     ids = sim.ingest(tmp_path, "x", root, (0, 1))
     other = ss.sample_walls(ss.symmetric_walls() * 0.7, step=0.15, floor_step=0.5)  # not this building
     with SiteStore.open(tmp_path, "x") as st:
         st.put_asset(sc.SITE_CLOUD, site_cloud[0], site_cloud[1], site_cloud[2])  # the real day-0 cloud
         st.put_asset(sc.survey_cloud_name(ids[1]), qc.ply_bytes(other), "application/x-ply", {"frame": "own"})
-        with pytest.raises(AlignmentError):
-            al.align_survey(st, ids[1], use_wifi=False)
+    code = main(["align", "--site", "x", "--survey", str(ids[1]), "--data-dir", str(tmp_path), "--no-wifi"])
+    err = capsys.readouterr().err
+    assert code == AlignmentError.exit_code and "refused" in err and "Traceback" not in err
+    with SiteStore.open(tmp_path, "x") as st:
         s = st.survey(ids[1])
         assert s["frame"] == "own" and s["transform"] is None and st.current_version() == 1
 

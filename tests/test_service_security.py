@@ -159,6 +159,11 @@ async def test_failed_uploads_leave_the_site_as_it_was(data_dir, site):
         _clear(await c.post(url, headers=auth, data={"format": "dungeon-csv"},
                             files={"table": ("equad.csv", b"1,2,3,write_time,aa:bb:cc:dd:ee:ff\n0,0,x,,-50\n")}), 422)
         _clear(await c.post(url, headers=auth, files={"table": ("empty.csv", b"")}), 422, "empty")
+        binary = await c.post(url, headers=auth, files={"table": ("x.csv", bytes(range(256)) * 64)})
+        assert 400 <= binary.status_code < 500, binary.text
+        for fmt in ("uji", "ms-trace"):
+            r = await c.post(url, headers=auth, data={"format": fmt}, files={"table": ("x.csv", b"WAP001,LONGITUDE\n1,2\n")})
+            assert 400 <= r.status_code < 500, (fmt, r.text)
         _clear(await c.post(url, headers=auth, data={"format": "bogus"}, files={"table": ("t.csv", b"a,b\n")}), 422, "format")
         _clear(await c.post(url, headers=auth, files={"wifi": ("w.csv", b"x")}), 422, "multiscan")
         _clear(await c.post(url, headers=auth, files={"wifi": ("w.csv", b"write_time\n"),

@@ -93,6 +93,11 @@ def test_real_server_upload_locate_publish_rollback(server, data_dir, shared_dat
         v2 = c.post("/api/v1/sites/equad/versions", headers=auth, json={"note": "rebuild"})
         assert v2.status_code == 201 and v2.json()["version"] == 2
         assert c.post("/api/v1/sites/equad/locate", json={"readings": walk[10]["readings"]}).json()["version"] == 2
+        # merging a survey that is already served is refused with a reason, nothing published
+        m = c.post("/api/v1/sites/equad/versions", headers=auth, json={"merge": 1})
+        assert m.status_code == 409 and "already in the current version" in m.json()["detail"]
+        bad = c.post("/api/v1/sites/equad/versions", headers=auth, json={"surveys": [99]})
+        assert bad.status_code == 404
         rb = c.post("/api/v1/sites/equad/rollback", headers=auth, json={"version": 1})
         assert rb.status_code == 200
         info = c.get("/api/v1/sites/equad").json()

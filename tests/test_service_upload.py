@@ -55,7 +55,7 @@ async def test_upload_recordings_creates_and_publishes_the_first_survey(data_dir
         assert 400 <= bad.status_code < 500 and "overlap" in bad.text.lower(), bad.text
         surveys = (await c.get("/api/v1/sites/sim/surveys", headers=auth)).json()["surveys"]
         info = (await c.get("/api/v1/sites/sim")).json()
-    assert [s["format"] for s in surveys] == ["wifi-csv+multiscan"]
+    assert [s["format"] for s in surveys] == ["multiscan+wifi-csv"]
     assert info["fingerprints"] == body["fingerprints"] and info["current_version"] == 1
     assert not (data_dir / "other.sqlite").exists()
     with SiteStore.open(data_dir, "sim", readonly=True) as st:

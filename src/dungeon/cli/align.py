@@ -35,6 +35,10 @@ def register(app: typer.Typer) -> None:
         from dungeon.fingerprints.store import SiteStore
         from dungeon.mapping.align import AlignParams, align_survey
 
+        from dungeon.mapping.siteclouds import BUILDERS
+
+        if builder not in BUILDERS:
+            raise ConfigError(f"--cloud must be one of {', '.join(BUILDERS)}, got {builder!r}", field="cloud")
         if voxel <= 0 or not (0 < min_fitness <= 1) or max_rmse <= 0:
             raise ConfigError("--voxel and --max-rmse must be > 0 and --min-fitness in (0, 1]", field="voxel")
         params = AlignParams(voxel=voxel, coarse_voxel=2.5 * voxel, fgr_voxel=5 * voxel, grid=2 * voxel,

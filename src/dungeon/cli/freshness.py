@@ -52,7 +52,7 @@ def health(
     site: str = SiteOpt,
     data_dir: Optional[str] = DataDirOpt,
     survey: Optional[int] = typer.Option(None, "--survey", help="Survey id to check (default: the newest re-survey)."),
-    report: Optional[Path] = typer.Option(None, "--report", help="Report folder (default: <data-dir>/reports/<site>/health/<time>)."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Report folder (default: reports/health/<site>/<time>, with a 'latest' link)."),
     cell: float = typer.Option(4.0, "--cell", help="Area size (m) for the expected-error grid."),
     radius: float = typer.Option(2.0, "--radius", help="Co-location radius (m) for AP evidence."),
     shift_db: float = typer.Option(6.0, "--shift-db", help="Median RSSI change (dB) that counts as a shift."),
@@ -60,7 +60,6 @@ def health(
     as_json: bool = JsonOpt,
 ) -> None:
     """Changed APs, expected error per area (heatmap) and where to re-survey first."""
-    from dungeon.config import data_dir as resolve
     from dungeon.fingerprints.store import SiteStore
     from dungeon.freshness.changes import ChangeParams
     from dungeon.freshness.health import site_health, write_report
@@ -68,7 +67,7 @@ def health(
     params = ChangeParams(radius_m=radius, cell_m=cell, shift_db=shift_db).validate()
     with SiteStore.open(data_dir, site, readonly=True) as store:
         rep, how = site_health(store, survey, params)
-        folder = report if report is not None else _run_folder(resolve(data_dir) / "reports" / site / "health")
+        folder = report if report is not None else _run_folder(Path("reports") / "health" / site)
         files = write_report(rep, store, folder, top=top)
     d = rep.to_dict()
     d["report"] = {k: str(v) for k, v in files.items()}
@@ -105,7 +104,7 @@ def health(
 def ageing(
     data: Optional[Path] = typer.Argument(None, help="UJI long-term dataset folder (its root or db/), or a simulated scenario folder."),
     budget: float = typer.Option(0.2, "--budget", help="Fraction of a month's training fingerprints re-collected, in (0, 1]."),
-    report: Optional[Path] = typer.Option(None, "--report", help="Report folder (default: dungeon-reports/ageing/<time>)."),
+    report: Optional[Path] = typer.Option(None, "--report", help="Report folder (default: reports/ageing/<time>, with a 'latest' link)."),
     radius: float = typer.Option(1.0, "--radius", help="Merge: a new fingerprint supersedes older ones within this (m)."),
     keep_old: bool = typer.Option(False, "--keep-old", help="Merge: add re-collected fingerprints without superseding."),
     cell: float = typer.Option(2.0, "--cell", help="Area size (m) used to choose what to re-collect."),
@@ -156,7 +155,7 @@ def ageing(
                                source=f"simulated seed {seed}", unit="day")
         else:
             res = ageing_study(data, cfg, progress=tick)
-    folder = report if report is not None else _run_folder(Path("dungeon-reports") / "ageing")
+    folder = report if report is not None else _run_folder(Path("reports") / "ageing")
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.json").write_text(json.dumps(
         {"data": str(data) if data else None, "simulated": simulated, "seed": seed, "config": d_config(cfg)}, indent=2))

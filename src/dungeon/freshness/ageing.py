@@ -248,8 +248,13 @@ def _p75(e: np.ndarray) -> float:
 
 
 def _evaluate(db: FingerprintTable, test: FingerprintTable, config: AgeingConfig) -> tuple[np.ndarray, float]:
+    """2-D errors of the test scans the map can localize (a scan hearing no known AP is left out)."""
     located = knn_locate(db, test, k=config.k, fill=config.fill)
-    return errors_2d(located, test), float((located.floors == test.floors).mean())
+    e = errors_2d(located, test)
+    ok = np.isfinite(e)
+    if not ok.any():
+        raise InputError("no test scan hears an access point of the map")
+    return e[ok], float((located.floors == test.floors)[ok].mean())
 
 
 def run_ageing(

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from dungeon.errors import ConflictError, EmptyDatabaseError, InputError, NotFoundError
-from dungeon.fingerprints.merge import merged_version_of
+from dungeon.fingerprints.merge import MergePolicy, merged_version_of, overlap_count
 from dungeon.fingerprints.store import SiteStore
 from dungeon.freshness.changes import ChangeParams, ChangeReport, detect_changes, self_check
 from dungeon.types import FingerprintTable
@@ -77,6 +77,14 @@ def site_health(store: SiteStore, survey_id: int | None = None, params: ChangePa
     site, new, how = comparison(store, survey_id)
     if len(site) == 0:
         raise EmptyDatabaseError("nothing to compare with: the base version has no other fingerprints")
+    if new is not None:
+        policy = MergePolicy()
+        overlap = overlap_count(site, new, policy.overlap_radius_m, policy.same_floor)
+        if overlap < min(policy.min_overlap, len(new)):
+            raise ConflictError(
+                f"survey {how['survey']} does not overlap the site: {overlap} of its {len(new)} fingerprints "
+                f"lie within {policy.overlap_radius_m:g} m of version {how['version']}'s; is it aligned?",
+                field="survey")
     report = detect_changes(site, new, params) if new is not None else self_check(site, params)
     report.summary.update(how)
     return report, how

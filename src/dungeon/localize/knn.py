@@ -157,8 +157,8 @@ class KNNLocalizer:
         import scipy.sparse as sp
 
         # the same column-compressed arrays, seen as X^T in CSR form (A x N) for batch products
-        self.XTs_ = sp.csr_matrix((self.col_vals_, self.col_rows_, self.col_ptr_),
-                                  shape=(X.shape[1], X.shape[0]))
+        self.XTs_ = sp.csr_matrix((self.col_vals_, self.col_rows_.astype(np.int32),
+                                   self.col_ptr_.astype(np.int32)), shape=(X.shape[1], X.shape[0]))
         self.arange_ = np.arange(len(self.col_rows_) + 1, dtype=np.intp)
         self.positions_ = np.asarray(table.positions, dtype=np.float64)[rows]
         self.floors_ = np.asarray(table.floors, dtype=np.int64)[rows]
@@ -260,10 +260,11 @@ class KNNLocalizer:
             V = np.concatenate([v for _, v in enc])
             S = sp.csr_matrix((V, np.concatenate([c for c, _ in enc]),
                                np.concatenate([[0], np.cumsum(nq)])), shape=(n, self.X_.shape[1]))
-            D = (S @ self.XTs_).toarray()
-            D *= -2.0
-            D += self.rowpow_[None, :]
-            D += np.bincount(np.repeat(np.arange(n), nq), V * V, minlength=n)[:, None]
+            D = np.add(self.rowpow_[None, :],
+                       np.bincount(np.repeat(np.arange(n), nq), V * V, minlength=n)[:, None])
+            S.data *= -2.0
+            if not _product_into(S, self.XTs_, D):
+                D += (S @ self.XTs_).toarray()
             return D
         nq = np.fromiter((len(c) for c, _ in enc), dtype=np.int64, count=n)
         C = np.concatenate([c for c, _ in enc])
@@ -509,6 +510,29 @@ def _topk(D: np.ndarray, k: int) -> np.ndarray:
         sel = rank < k
         out[ties[rr[sel]], rank[sel]] = cc[sel]
     return out
+
+
+def _product_into(S: Any, B: Any, D: np.ndarray) -> bool:
+    """D += S @ B for CSR S, B, without the symbolic pass (scipy's kernels); False if unavailable."""
+    try:
+        from scipy.sparse import _sparsetools as st
+    except ImportError:  # pragma: no cover - other scipy layouts use the public path
+        return False
+    M, N = D.shape
+    if M * N >= 2**31 - 1:
+        return False
+    i32 = np.int32
+    Cp = np.empty(M + 1, dtype=i32)
+    Cj = np.empty(M * N, dtype=i32)
+    Cx = np.empty(M * N, dtype=np.float64)
+    try:
+        st.csr_matmat(M, N, S.indptr.astype(i32), S.indices.astype(i32), S.data,
+                      B.indptr.astype(i32, copy=False), B.indices.astype(i32, copy=False), B.data,
+                      Cp, Cj, Cx)
+        st.csr_todense(M, N, Cp, Cj, Cx, D)
+    except (TypeError, ValueError, AttributeError):  # pragma: no cover
+        return False
+    return True
 
 
 def _vote1(labels: list[int], w: list[float]) -> int:

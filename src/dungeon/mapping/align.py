@@ -28,7 +28,7 @@ import numpy as np
 
 from dungeon.errors import AlignmentError, InputError
 from dungeon.mapping.floorplan import floor_levels
-from dungeon.types import FingerprintTable
+from dungeon.types import ARKIT_TO_SITE, FingerprintTable, Trajectory, arkit_to_site
 
 
 @dataclass
@@ -128,6 +128,18 @@ def apply(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Points (N, 3) through a 4x4 transform."""
     p = np.asarray(pts, float)
     return p @ t[:3, :3].T + t[:3, 3]
+
+
+def trajectory_to_site(traj: Trajectory, transform: np.ndarray) -> Trajectory:
+    """A trajectory (frame 'arkit', or 'own' z up) expressed in the site frame through ``transform``."""
+    pos = np.asarray(traj.positions, float)
+    rot = traj.rotations
+    if traj.frame == "arkit":
+        pos = arkit_to_site(pos)
+        rot = None if rot is None else ARKIT_TO_SITE @ np.asarray(rot, float)
+    t = np.asarray(transform, float)
+    rot = None if rot is None else t[:3, :3] @ np.asarray(rot, float)
+    return Trajectory(np.asarray(traj.times_ns).copy(), apply(t, pos), rot, "site")
 
 
 def transform_error(estimated: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
@@ -329,6 +341,11 @@ def align_clouds(
     step("ICP")
     sc, tc = _pcd(src, p.coarse_voxel, max_points=p.max_source_points // 2), _pcd(tgt, p.coarse_voxel)
     coarse = _unique([refine(h, sc, tc, p.coarse_voxel, 2 * p.coarse_voxel) for h in hyps])
+    if coarse[0].fitness < p.min_fitness:  # coarse fitness (wider inlier radius) bounds the fine one
+        raise AlignmentError(
+            f"alignment refused: no hypothesis fits (best fitness {coarse[0].fitness:.2f} at "
+            f"{2 * p.coarse_voxel:g} m, need >= {p.min_fitness}) - is the survey of this site?", field="survey")
+    # only hypotheses that can still compete get the (costly) fine refinement
     # only hypotheses that can still compete get the (costly) fine refinement
     coarse = [h for h in coarse if h.fitness >= 0.7 * coarse[0].fitness][: p.fine_hypotheses]
     s_pcd, t_pcd = _pcd(src, p.voxel, max_points=p.max_source_points), _pcd(tgt, p.voxel)

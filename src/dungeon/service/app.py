@@ -387,7 +387,6 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         format: str = Form("dungeon-csv"),
         tz: str = Form("America/New_York"),
         name: str = Form(""),
-        publish: bool = Form(True),
     ) -> FastJSON:
         """Upload a survey: a WiFi CSV + a zipped MultiScan folder, or one fingerprint table."""
         site_name(site)
@@ -402,13 +401,13 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             if table is not None:
                 path = await run_in_threadpool(uploads.save_upload, table.file, work, table.filename, "table", limit)
                 result = await run_in_threadpool(uploads.import_table, data_dir, site, path, format, tz=tz,
-                                                 name=name, publish=publish)
+                                                 name=name)
             else:
                 wp = await run_in_threadpool(uploads.save_upload, wifi.file, work, wifi.filename, "wifi", limit)
                 mz = await run_in_threadpool(uploads.save_upload, multiscan.file, work, multiscan.filename,
                                              "multiscan", limit)
                 result = await run_in_threadpool(uploads.ingest_recordings, data_dir, site, wp, mz, tz=tz, work=work,
-                                                 max_bytes=4 * limit, name=name, publish=publish)
+                                                 max_bytes=4 * limit, name=name)
         finally:
             await run_in_threadpool(uploads.cleanup, work)
         engines.invalidate(site)
@@ -432,7 +431,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         site_name(site)
         require_maintainer(request, site)
         body = body or s.PublishIn()
-        result = await run_in_threadpool(uploads.rebuild, data_dir, site, body.surveys, body.note)
+        result = await run_in_threadpool(uploads.rebuild, data_dir, site, body.surveys, body.note, body.merge)
         engines.invalidate(site)
         return FastJSON({"site": site, **result}, status_code=201)
 

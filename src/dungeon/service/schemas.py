@@ -155,6 +155,8 @@ class PublishIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     surveys: Optional[list[int]] = Field(None, description="surveys to include (default: every survey in the site frame)")
+    merge: Optional[int] = Field(None, ge=1, description="instead: merge this (aligned) survey into the current "
+                                 "version, its fingerprints superseding older ones nearby")
     note: str = Field("", max_length=500)
 
 

@@ -15,8 +15,7 @@ from typing import Any
 import numpy as np
 
 from dungeon.errors import ConflictError, DungeonError, InputError, NotFoundError
-from dungeon.fingerprints.store import SiteStore, open_site_for_write
-from dungeon.recordings.base import get_reader
+from dungeon.fingerprints.store import SiteStore
 
 TABLE_FORMATS = ("dungeon-csv", "uji", "ms-trace")
 MAX_ZIP_MEMBERS = 10_000
@@ -55,81 +54,45 @@ def find_recording(root: Path) -> Path:
     raise InputError("the zip holds no MultiScan recording (<id>.json + <id>.jsonl)", field="multiscan")
 
 
-def _publish_new(st: SiteStore, survey_id: int, ids: np.ndarray, note: str) -> int:
-    """Publish the site's current members plus a new site-frame survey (merged when available)."""
-    try:
-        from dungeon.fingerprints.merge import merge_survey
-    except ImportError:
-        merge_survey = None
-    if merge_survey is not None and st.current_version() is not None:
-        return int(merge_survey(st, survey_id))
-    members = np.union1d(st.members(), ids)
-    return st.publish(members, note or f"survey {survey_id}")
-
-
 def import_table(data_dir: Path, site: str, path: Path, fmt: str, *, tz: str | None = None,
-                 name: str = "", publish: bool = True) -> dict[str, Any]:
-    """Read a fingerprint table (site frame) and store it as a survey; publish unless told not to."""
+                 name: str = "") -> dict[str, Any]:
+    """Store an uploaded fingerprint table (site frame) through the ingest library (`dungeon import`)."""
+    from dungeon.survey.ingest import import_table as ingest_import
+
     if fmt not in TABLE_FORMATS:
-        raise InputError(f"format {fmt!r} is not a fingerprint table: expected one of {', '.join(TABLE_FORMATS)}",
-                         field="format")
-    reader = get_reader(fmt)
-    opts = {"tz": tz} if (tz and fmt == "dungeon-csv") else {}
-    rec = reader.read(path, **opts)
-    table = rec.to_fingerprints()
-    if len(table) == 0:
-        raise InputError("the table has no fingerprints", path=path.name)
-    with open_site_for_write(data_dir, site) as st, st.transaction():
-        sid = st.add_survey(name or path.name, fmt, [path], frame="site", timezone=tz)
-        ids = st.add_fingerprints(sid, table)
-        version = _publish_new(st, sid, ids, f"upload {path.name}") if publish else None
-    return {"survey_id": sid, "fingerprints": int(len(ids)), "version": version, "frame": "site"}
+        raise InputError(f"format {fmt!r} is not a single-file fingerprint table: expected one of "
+                         f"{', '.join(TABLE_FORMATS)}", field="format")
+    try:
+        res = ingest_import(path, fmt, data_dir, site, tz=tz if fmt == "dungeon-csv" else None, name=name or None)
+    except DungeonError:
+        raise
+    except (ValueError, KeyError, IndexError, TypeError, OSError, EOFError, UnicodeDecodeError) as exc:
+        raise InputError(f"table could not be imported: {type(exc).__name__}: {exc}", path=path.name) from None
+    out = res.as_dict()
+    return {"survey_id": res.survey_ids[0] if len(res.survey_ids) == 1 else None, **out}
 
 
 def ingest_recordings(data_dir: Path, site: str, wifi: Path, multiscan_zip: Path, *, tz: str,
-                      work: Path, max_bytes: int, name: str = "", publish: bool = True) -> dict[str, Any]:
-    """A WiFi CSV + a zipped MultiScan folder -> a survey, following the ingest policy.
+                      work: Path, max_bytes: int, name: str = "") -> dict[str, Any]:
+    """A WiFi CSV + a zipped MultiScan folder -> a survey, through the ingest library (`dungeon ingest`).
 
     The first survey of a site defines the site frame and is published at once; a later one is
     stored in its own frame (``frame='own'``) and waits for `dungeon align`.
     """
-    from dungeon.survey.assemble import assemble
+    from dungeon.survey.ingest import prepare_survey, store_survey
 
     folder = find_recording(safe_extract(multiscan_zip, work / "multiscan", max_bytes))
     try:
-        capture = get_reader("wifi-csv").read(wifi, tz=tz)
-        rec = get_reader("multiscan").read(folder)
-        survey = assemble(capture, rec)
+        plan = prepare_survey(wifi, folder, tz=tz)
+        res = store_survey(plan, data_dir, site, name=name or None)
     except DungeonError:
         raise
-    except (ValueError, KeyError, IndexError, TypeError, OSError, EOFError) as exc:
+    except (ValueError, KeyError, IndexError, TypeError, OSError, EOFError, UnicodeDecodeError) as exc:
         raise InputError(f"survey could not be ingested: {type(exc).__name__}: {exc}") from None
-    table = survey.table
-    if len(table) == 0:
-        raise InputError("no WiFi scan could be paired with a camera position", field="wifi")
-    with open_site_for_write(data_dir, site) as st, st.transaction():
-        first = st.current_version() is None and not st.surveys()
-        sid = st.add_survey(
-            name or rec.id, "wifi-csv+multiscan", [wifi, folder], device=str(rec.device),
-            start_utc=_finite(survey.start_utc), end_utc=_finite(survey.end_utc), timezone=tz,
-            clock_offset_s=_finite(survey.clock.offset_s), frame="site" if first else "own",
-            meta={"stats": {k: v for k, v in survey.stats.items() if isinstance(v, (int, float, str))},
-                  "recording": rec.id},
-        )
-        ids = st.add_fingerprints(sid, table, pair_errors=survey.pair_errors_s, freqs=survey.freqs)
-        version = st.publish(ids, f"first survey {sid}") if (first and publish) else None
-    return {"survey_id": sid, "fingerprints": int(len(ids)), "version": version,
-            "frame": "site" if first else "own", "paired": survey.stats.get("paired"),
-            "clock_offset_s": _finite(survey.clock.offset_s),
-            "next": None if first else "run `dungeon align` to express it in the site frame, then publish"}
-
-
-def _finite(v: Any) -> float | None:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return None
-    return f if np.isfinite(f) else None
+    out = res.as_dict()
+    if res.frame != "site":
+        out["next"] = "run `dungeon align` to express it in the site frame, then publish"
+    return {"survey_id": res.survey_ids[0], **out}
 
 
 def save_upload(src: Any, dest_dir: Path, filename: str | None, field: str, max_bytes: int) -> Path:
@@ -149,10 +112,17 @@ def save_upload(src: Any, dest_dir: Path, filename: str | None, field: str, max_
     return out
 
 
-def rebuild(data_dir: Path, site: str, surveys: list[int] | None, note: str) -> dict[str, Any]:
-    """Publish a new version from whole surveys (default: every survey in the site frame)."""
+def rebuild(data_dir: Path, site: str, surveys: list[int] | None, note: str, merge: int | None = None) -> dict[str, Any]:
+    """Publish a new version from whole surveys (default: every survey in the site frame), or merge one."""
     st = SiteStore.open(data_dir, site)
     try:
+        if merge is not None:
+            if surveys is not None:
+                raise InputError("give 'surveys' or 'merge', not both", field="merge")
+            from dungeon.fingerprints.merge import merge_survey
+
+            v = merge_survey(st, int(merge))
+            return {"version": v, "fingerprints": int(len(st.members(v))), "merged": int(merge)}
         known = {s["id"]: s for s in st.surveys()}
         if surveys is None:
             chosen = [i for i, s in known.items() if s["frame"] == "site"]

@@ -1,0 +1,47 @@
+"""A short simulated survey shared by the mapping tests (built once per test session)."""
+
+from __future__ import annotations
+
+import atexit
+import functools
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+BUILDING = {"width": 40.0, "depth": 30.0, "corridors_x": 2, "corridors_y": 2}
+
+
+@functools.lru_cache(maxsize=None)
+def simulated_day(minutes: float = 2.5, walk: tuple = (("fps", 4.0), ("yaw_drift_deg_per_min", 2.0), ("lateral_drift", 0.01)),
+                  seed: int = 3) -> Path:
+    """``day00`` folder of a simulated survey (MultiScan recording + ``truth/``)."""
+    from dungeon.simulate.scenario import simulate_scenario
+
+    root = Path(tempfile.mkdtemp(prefix="mapping_sim_"))
+    atexit.register(shutil.rmtree, root, True)
+    simulate_scenario(root, seed=seed, days=(0,), minutes=minutes, building=BUILDING, walk=dict(walk))
+    return root / "day00"
+
+
+def recording_dir(day: Path) -> Path:
+    """The MultiScan folder of a simulated day."""
+    return next(p for p in day.iterdir() if p.is_dir() and p.name != "truth")
+
+
+def truth_positions(day: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(times ns, true positions (N, 3) in the recording's ARKit frame) from ``truth/trajectory.jsonl``."""
+    rows = [json.loads(line) for line in (day / "truth" / "trajectory.jsonl").read_text().splitlines() if line]
+    return np.array([r["timestamp"] for r in rows], np.int64), np.array([r["location"] for r in rows], float)
+
+
+def ate(est: np.ndarray, truth: np.ndarray) -> float:
+    """Absolute trajectory error: RMSE after the best rigid (rotation + translation) alignment."""
+    a = est - est.mean(0)
+    b = truth - truth.mean(0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return float(np.sqrt(((a @ r.T - b) ** 2).sum(1).mean()))

@@ -1,0 +1,71 @@
+"""`dungeon map` on a simulated survey: outputs, format, and drift actually reduced (truth known)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from _mapping_sim import ate, recording_dir, simulated_day, truth_positions
+from dungeon.cli import main
+
+
+@pytest.fixture(scope="module")
+def mapped(tmp_path_factory):
+    day = simulated_day()
+    out = tmp_path_factory.mktemp("map")
+    code = main(["map", str(recording_dir(day)), "--out", str(out), "--workers", "1", "--frame-dt", "0.3",
+                 "--json"])
+    assert code == 0
+    return day, out
+
+
+@pytest.mark.slow
+def test_map_writes_the_original_layout(mapped):
+    day, out = mapped
+    for name in ("trajectory.jsonl", "cloud.ply", "floorplan.png", "floorplan.json", "map_run.json", "poses.npz"):
+        assert (out / name).is_file(), name
+    rows = [json.loads(line) for line in (out / "trajectory.jsonl").read_text().splitlines()]
+    assert set(rows[0]) == {"timestamp", "location"}
+    assert isinstance(rows[0]["timestamp"], int) and rows[0]["timestamp"] > 1_600_000_000 * 10**9
+    t_true, _ = truth_positions(day)
+    assert len(rows) == len(t_true)  # every camera frame, not only the fragment frames
+    run = json.loads((out / "map_run.json").read_text())
+    assert run["inputs"] and all(len(h) == 64 for h in run["inputs"].values())
+    assert run["config"]["fragment"]["frame_dt_s"] == 0.3
+    plan = json.loads((out / "floorplan.json").read_text())
+    assert plan["px_per_m"] == 10.0 and plan["frame"] == "site"
+    assert not (out / "work").exists()
+
+
+@pytest.mark.slow
+def test_map_reduces_trajectory_error(mapped):
+    from dungeon.mapping.pipeline import corrected_trajectory
+    from dungeon.recordings.base import get_reader
+
+    day, out = mapped
+    _, truth = truth_positions(day)
+    raw = get_reader("multiscan").read(recording_dir(day)).trajectory.positions
+    corrected = corrected_trajectory(out)
+    assert corrected.frame == "arkit" and corrected.rotations is not None
+    before, after = ate(raw, truth), ate(corrected.positions, truth)
+    print(f"ATE raw {before:.3f} m -> corrected {after:.3f} m")
+    assert after < 0.75 * before
+    # no jumps: the corrected walk moves as smoothly as the reported one
+    step_c = np.linalg.norm(np.diff(corrected.positions, axis=0), axis=1)
+    step_r = np.linalg.norm(np.diff(raw, axis=0), axis=1)
+    assert step_c.max() < step_r.max() + 0.1
+
+
+def test_map_missing_folder_is_one_clear_error(tmp_path, capsys):
+    code = main(["map", str(tmp_path / "nope"), "--out", str(tmp_path / "m")])
+    assert code == 3
+    err = capsys.readouterr().err
+    assert "does not exist" in err and "Traceback" not in err
+
+
+def test_map_rejects_bad_window(tmp_path, capsys):
+    code = main(["map", str(tmp_path), "--out", str(tmp_path / "m"), "--window", "5", "--step", "10"])
+    assert code == 2
+    assert "window" in capsys.readouterr().err

@@ -1,0 +1,141 @@
+"""Unit tests of the mapping pieces: blending, loop candidates, weak axes, correlative search."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dungeon.mapping import posegraph as pg
+from dungeon.mapping import trajectory as tj
+from dungeon.mapping.camera import arkit_to_open3d, invert
+from dungeon.mapping.fragments import plan_windows, select_frames
+
+
+def _yaw(a: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
+    m = np.eye(4)
+    c, s = np.cos(a), np.sin(a)
+    m[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    m[:3, 3] = t
+    return m
+
+
+def test_camera_flip_and_invert():
+    t = _yaw(0.3, (1.0, 2.0, 3.0))
+    cv = arkit_to_open3d(t)
+    # OpenCV looks along +z, ARKit along -z: the optical axis is the ARKit camera's -z column
+    assert np.allclose(cv[:3, 2], -t[:3, 2])
+    assert np.allclose(cv[:3, 1], -t[:3, 1])
+    assert np.allclose(invert(t) @ t, np.eye(4))
+
+
+def test_select_frames_uses_timestamps_not_counts():
+    # 60 fps with a dropped stretch: selection follows time
+    t = np.concatenate([np.arange(0, 60), np.arange(120, 180)]) * (1e9 / 60)
+    keep = select_frames(t.astype(np.int64), 0.5)
+    gaps = np.diff(t[keep]) / 1e9
+    assert gaps.min() >= 0.5 - 1e-9
+    assert len(keep) == 4
+
+
+def test_windows_cover_walk_with_overlap():
+    t = (np.arange(0, 95, 0.2) * 1e9).astype(np.int64)
+    ws = plan_windows(t, 20.0, 10.0)
+    assert ws[0].lo == 0 and ws[-1].hi == len(t)
+    for a, b in zip(ws[:-1], ws[1:]):
+        assert b.lo < a.hi  # consecutive windows overlap
+    with pytest.raises(ValueError):
+        plan_windows(t, 10.0, 20.0)
+
+
+def test_blend_has_no_jumps_at_window_boundaries():
+    # a straight walk at 1 m/s; each window gets a different correction (shift + yaw)
+    n = 2000
+    times = (np.arange(n) * 0.05e9).astype(np.int64)  # 100 s
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, 0, 3] = np.arange(n) * 0.05
+    spans = [(int(a * 1e9), int((a + 20) * 1e9)) for a in range(0, 90, 10)]
+    rng = np.random.default_rng(0)
+    corr = np.stack([_yaw(rng.normal(0, 0.01), rng.normal(0, 0.3, 3)) for _ in spans])
+    out = tj.apply(poses, times, spans, corr)
+    step = np.linalg.norm(np.diff(out[:, :3, 3], axis=0), axis=1)
+    # the raw step is 5 cm; blended corrections change smoothly, so no step jumps
+    assert step.max() < 0.05 + 0.02
+    w = tj.blend_weights(times, spans)
+    assert np.allclose(w.sum(1), 1.0)
+    # a hard switch between corrections at the boundaries would jump by ~0.3 m
+    hard = np.stack([corr[min(int(t // 10e9), len(spans) - 1)] @ p for t, p in zip(times, poses)])
+    assert np.linalg.norm(np.diff(hard[:, :3, 3], axis=0), axis=1).max() > 0.1
+
+
+def test_blend_identity_corrections_keep_poses():
+    times = (np.arange(500) * 0.1e9).astype(np.int64)
+    poses = np.stack([_yaw(0.01 * k, (0.1 * k, 0, 0)) for k in range(500)])
+    spans = [(0, int(20e9)), (int(10e9), int(30e9)), (int(20e9), int(50e9))]
+    out = tj.apply(poses, times, spans, np.tile(np.eye(4), (3, 1, 1)))
+    assert np.allclose(out, poses, atol=1e-9)
+
+
+def test_loop_candidates_from_tracks_not_centroids():
+    cfg = pg.GraphConfig(loop_radius_m=3.0, min_loop_gap_s=30.0)
+    s = np.linspace(0, 30, 60)
+    # two long L-shaped tracks whose centroids are ~15 m apart but which cross at one place
+    a = np.stack([s, np.zeros_like(s), np.zeros_like(s)], 1)
+    b = np.stack([np.full_like(s, 29.0), np.zeros_like(s), s], 1)
+    far = a + [0.0, 0.0, 40.0]
+    spans = [(0.0, 20.0), (100.0, 120.0), (200.0, 220.0)]
+    assert np.linalg.norm(a.mean(0) - b.mean(0)) > 10
+    c = pg.loop_candidates([a, b, far], spans, cfg)
+    assert [(i, j) for i, j, _ in c] == [(0, 1)]
+    # pairs too close in time are the odometry chain, not loops
+    assert pg.loop_candidates([a, b], [(0.0, 20.0), (25.0, 45.0)], cfg) == []
+
+
+def test_weak_direction_of_a_corridor_is_its_axis():
+    rng = np.random.default_rng(1)
+    n = np.concatenate([np.tile([0, 0, 1.0], (500, 1)), np.tile([0, 0, -1.0], (500, 1)),
+                        np.tile([0, 1.0, 0], (300, 1))])  # corridor along x: walls +-z, floor
+    weak = pg.weak_directions(n + rng.normal(0, 0.01, n.shape), 0.06)
+    assert weak.shape == (1, 3) and abs(weak[0, 0]) > 0.99
+    pts = rng.uniform(-5, 5, (len(n), 3))
+    info, k = pg.plane_information(pts, n, pg.GraphConfig())
+    assert k == 1
+    # no information for a shift along x, plenty across
+    assert info[3, 3] < 1e-6 * info[5, 5]
+
+
+def _room_walls(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Points and normals of an irregular room outline (walls only), ARKit axes (y up)."""
+    corners = np.array([[0, 0], [12, 0], [12, 5], [7, 5], [7, 9], [0, 9], [0, 0]], float)
+    pts, nrm = [], []
+    for p, q in zip(corners[:-1], corners[1:]):
+        k = int(np.linalg.norm(q - p) / 0.05)
+        u = rng.uniform(0, 1, k)[:, None]
+        xz = p + (q - p) * u
+        d = (q - p) / np.linalg.norm(q - p)
+        y = rng.uniform(0, 2.5, k)
+        pts.append(np.stack([xz[:, 0], y, xz[:, 1]], 1))
+        nrm.append(np.tile([-d[1], 0.0, d[0]], (k, 1)))
+    return np.concatenate(pts), np.concatenate(nrm)
+
+
+def test_correlative_search_recovers_shift_and_yaw():
+    rng = np.random.default_rng(2)
+    tgt, tn = _room_walls(rng)
+    src, sn = _room_walls(rng)
+    true = _yaw(np.radians(5.0), (1.2, 0.0, -0.8))  # the drift the search must undo
+    moved = src @ true[:3, :3].T + true[:3, 3]
+    mn = sn @ true[:3, :3].T
+    cfg = pg.GraphConfig(search_m=2.0, search_yaw_deg=8.0, search_cell_m=0.1)
+    (corr, _, _, _), *_ = pg.correlative_search(moved, mn, tgt, tn, true[:3, 3], cfg, top=3)
+    back = corr @ true
+    assert np.linalg.norm(back[:3, 3]) < 0.25
+    assert abs(np.degrees(np.arctan2(back[0, 2], back[0, 0]))) < 1.5
+
+
+def test_drift_model_information_grows_weaker_with_distance():
+    cfg = pg.GraphConfig()
+    near = pg.odometry_information(5.0, 5.0, cfg)
+    far = pg.odometry_information(50.0, 60.0, cfg)
+    assert np.all(np.diag(far)[[1, 3, 4, 5]] < np.diag(near)[[1, 3, 4, 5]])  # yaw and translation
+    # gravity is known: over a long stretch tilt stays far better constrained than yaw
+    assert far[0, 0] > 10 * far[1, 1]
