@@ -18,6 +18,10 @@ S4 = np.eye(4)
 S4[:3, :3] = ARKIT_TO_SITE
 
 
+#: the simulated building (BuildingParams fields; seed 3)
+BUILDING = {"width": 30.0, "depth": 20.0, "corridors_x": 1, "corridors_y": 2}
+
+
 @functools.lru_cache(maxsize=None)
 def scenario(symmetric: bool = False) -> Path:
     """out/dayNN of a 30 m x 20 m building, three 1.5-minute walks (day 0, 1, 2)."""
@@ -25,7 +29,7 @@ def scenario(symmetric: bool = False) -> Path:
 
     root = Path(tempfile.mkdtemp(prefix="align_sim_"))
     atexit.register(shutil.rmtree, root, True)
-    building = {"width": 30.0, "depth": 20.0, "corridors_x": 1, "corridors_y": 2}
+    building = dict(BUILDING)
     if symmetric:
         building.update(symmetric=True, removed_segments=0, furniture_per_100m=0.0)
     simulate_scenario(root, seed=3, days=(0, 1, 2) if not symmetric else (0, 1), minutes=1.5,

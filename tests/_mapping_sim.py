@@ -14,9 +14,11 @@ import numpy as np
 BUILDING = {"width": 40.0, "depth": 30.0, "corridors_x": 2, "corridors_y": 2}
 
 
+WALK = (("fps", 4.0), ("yaw_drift_deg_per_min", 5.0), ("lateral_drift", 0.02), ("scale_error", 0.03))
+
+
 @functools.lru_cache(maxsize=None)
-def simulated_day(minutes: float = 2.5, walk: tuple = (("fps", 4.0), ("yaw_drift_deg_per_min", 2.0), ("lateral_drift", 0.01)),
-                  seed: int = 3) -> Path:
+def simulated_day(minutes: float = 3.0, walk: tuple = WALK, seed: int = 3) -> Path:
     """``day00`` folder of a simulated survey (MultiScan recording + ``truth/``)."""
     from dungeon.simulate.scenario import simulate_scenario
 

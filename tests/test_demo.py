@@ -13,7 +13,7 @@ from dungeon.cli import main
 def test_demo_runs_every_available_stage(tmp_path: Path):
     from dungeon.simulate.demo import run_demo
 
-    res = run_demo(tmp_path / "w", seed=5, days=(0, 1, 10), minutes=1.0, test_minutes=0.75)
+    res = run_demo(tmp_path / "w", seed=5, days=(0, 1, 10), minutes=1.0, test_minutes=0.75, fps=4.0, building={})
     status = {s["stage"]: s["status"] for s in res["stages"]}
     assert status["simulate"] == "ok" and status["ingest day 0"] == "ok"
     assert status["localize day 1"] == "ok" and status["localize day 10"] == "ok"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from _mapping_sim import recording_dir, simulated_day
 from dungeon.mapping.camera import backproject
@@ -36,6 +37,7 @@ def _mesh_distance(day, frames=(5, 60, 200)):
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
+@pytest.mark.slow
 def test_backprojection_lands_on_the_mesh():
     d = _mesh_distance(simulated_day())
     # T @ diag(1,-1,-1,1) is right: points on the walls to a few millimetres

@@ -15,8 +15,7 @@ from dungeon.cli import main
 def mapped(tmp_path_factory):
     day = simulated_day()
     out = tmp_path_factory.mktemp("map")
-    code = main(["map", str(recording_dir(day)), "--out", str(out), "--workers", "1", "--frame-dt", "0.3",
-                 "--json"])
+    code = main(["map", str(recording_dir(day)), "--out", str(out), "--workers", "1", "--json"])
     assert code == 0
     return day, out
 
@@ -33,7 +32,7 @@ def test_map_writes_the_original_layout(mapped):
     assert len(rows) == len(t_true)  # every camera frame, not only the fragment frames
     run = json.loads((out / "map_run.json").read_text())
     assert run["inputs"] and all(len(h) == 64 for h in run["inputs"].values())
-    assert run["config"]["fragment"]["frame_dt_s"] == 0.3
+    assert run["config"]["fragment"]["window_s"] == 20.0 and run["config"]["fragment"]["step_s"] == 10.0
     plan = json.loads((out / "floorplan.json").read_text())
     assert plan["px_per_m"] == 10.0 and plan["frame"] == "site"
     assert not (out / "work").exists()

@@ -289,3 +289,35 @@ def test_short_rows_for_old_phones(tmp_path):
     cap = get_reader("wifi-csv").read(path, tz="America/New_York")
     assert abs(len(cap.scans) - len(st)) <= 1
     assert ticks.repeated_rows > 0
+
+
+def test_two_floors_by_lift(tmp_path):
+    """A two-floor survey rides the lift; depth from the upper floor still lands on the mesh."""
+    import open3d as o3d
+
+    from dungeon.simulate.scenario import simulate_scenario
+    from dungeon.simulate.writers import depth_intrinsics
+
+    sc = simulate_scenario(tmp_path, seed=4, days=(0,), minutes=0.75, building={"floors": 2},
+                           walk={"floors": (0, 1), "fps": 4.0})
+    d = sc.day(0)
+    poses = np.load(d.truth / "poses.npz")
+    z = poses["pos_building"][:, 2]
+    fh = sc.building.params.floor_height
+    assert z.min() < fh / 2 and z.max() > fh + 1.0
+    assert sc.building.lift is not None
+    rid = d.recording.name
+    depth = np.frombuffer(zlib.decompressobj(-15).decompress((d.recording / f"{rid}.depth.zlib").read_bytes()), "<f2").reshape(-1, 192, 256)
+    conf = np.frombuffer(zlib.decompressobj(-15).decompress((d.recording / f"{rid}.confidence.zlib").read_bytes()), np.uint8).reshape(-1, 192, 256)
+    i = len(depth) - 1  # on the upper floor
+    T = np.array(json.loads((d.truth / "transform.json").read_text())["arkit_to_building"])
+    K = depth_intrinsics()
+    v, u = np.nonzero(conf[i] == 2)
+    zz = depth[i][v, u].astype(float)
+    cam = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0] * zz, (v + 0.5 - K[1, 2]) / K[1, 1] * zz, zz, np.ones_like(zz)])
+    pts = ((T @ poses["true_c2w"][i] @ np.diag([1.0, -1.0, -1.0, 1.0])) @ cam)[:3].T
+    dist = sc.building.raycasting_scene().compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
+    assert np.median(dist) < 0.03 and pts[:, 2].min() > fh - 0.05
+    # the radio sees the floor: APs on the other floor are weaker by the floor loss
+    aps = json.loads((d.truth / "aps.json").read_text())["radios"]
+    assert {a["floor"] for a in aps} == {0, 1}

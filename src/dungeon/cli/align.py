@@ -22,13 +22,15 @@ def register(app: typer.Typer) -> None:
         survey: int = typer.Option(..., "--survey", help="Id of the survey to align (see `dungeon info`)."),
         data_dir: Optional[Path] = DataDirOpt,
         builder: str = typer.Option(
-            "quick", "--cloud",
+            "map", "--cloud",
             help="How to build a missing survey cloud: 'quick' (recorded poses) or 'map' (drift-corrected `dungeon map`)."),
         voxel: float = typer.Option(0.1, "--voxel", help="ICP voxel in metres (FGR uses 5x, the search grid 2x)."),
         min_fitness: float = typer.Option(0.5, "--min-fitness", help="Refuse below this ICP fitness (0-1)."),
         max_rmse: float = typer.Option(0.15, "--max-rmse", help="Refuse above this inlier RMSE (m)."),
         wifi: bool = typer.Option(True, "--wifi/--no-wifi", help="Use the WiFi field to choose between mirror images."),
         publish: bool = typer.Option(True, "--publish/--no-publish", help="Merge and publish after aligning."),
+        extend_site: bool = typer.Option(
+            True, "--extend-site/--keep-site-cloud", help="Add the aligned cloud to the site cloud and redraw the floor plan."),
         json_out: bool = JsonOpt,
     ) -> None:
         """Register a later survey's cloud onto the site's and express its fingerprints in the site frame."""
@@ -47,7 +49,7 @@ def register(app: typer.Typer) -> None:
         with SiteStore.open(data_dir, site) as store:
             with console.status("aligning") as status:
                 res = align_survey(
-                    store, survey, params=params, builder=builder, use_wifi=wifi, publish=publish,
+                    store, survey, params=params, builder=builder, use_wifi=wifi, publish=publish, extend_site=extend_site,
                     progress=lambda msg: status.update(f"aligning: {msg}"),
                 )
         res["seconds"] = time.perf_counter() - t0
@@ -65,5 +67,7 @@ def register(app: typer.Typer) -> None:
         t.add_row("WiFi residual (m, median)", "-" if res["wifi_residual_m"] is None else f"{res['wifi_residual_m']:.2f}")
         t.add_row("fingerprints moved", str(res["fingerprints_moved"]))
         t.add_row("published version", "-" if res["version"] is None else str(res["version"]))
+        t.add_row("site cloud points", str(res["site_cloud_points"]))
+        t.add_row("floor plans", ", ".join(res["floorplans"]))
         t.add_row("seconds", f"{res['seconds']:.1f}")
         out.print(t)

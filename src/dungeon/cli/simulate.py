@@ -58,7 +58,7 @@ def register(app: typer.Typer) -> None:
         test_minutes: Optional[float] = typer.Option(None, "--test-minutes", help="Length of later test walks (default: --minutes)."),
         width: float = typer.Option(60.0, "--width", help="Building footprint along x (m, <= 100)."),
         depth: float = typer.Option(40.0, "--depth", help="Building footprint along y (m, <= 120)."),
-        floors: int = typer.Option(1, "--floors", help="Number of floors (the walks stay on floor 0)."),
+        floors: int = typer.Option(1, "--floors", help="Number of floors (walks visit each in turn by lift)."),
         symmetric: bool = typer.Option(False, "--symmetric", help="A perfectly symmetric building (hard for alignment)."),
         fps: float = typer.Option(10.0, "--fps", help="Camera records per second (the real app: 60)."),
         tz: str = typer.Option("America/New_York", "--tz", help="Time zone of the phone's write_time."),
@@ -80,7 +80,7 @@ def register(app: typer.Typer) -> None:
             sc = simulate_scenario(
                 out_dir, seed=seed, days=day_list, minutes=minutes, test_minutes=test_minutes,
                 building={"width": width, "depth": depth, "floors": floors, "symmetric": symmetric},
-                walk={"fps": fps}, tz=tz, full_width=not short_rows, progress=_Bars(p),
+                walk={"fps": fps, "floors": tuple(range(floors))}, tz=tz, full_width=not short_rows, progress=_Bars(p),
             )
         secs = time.perf_counter() - t0
         rows = [
@@ -103,15 +103,16 @@ def register(app: typer.Typer) -> None:
         out_dir: Optional[Path] = typer.Option(None, "--out", help="Work folder (default: a fresh temporary folder)."),
         seed: int = typer.Option(7, "--seed", help="Random seed of the scenario."),
         days: str = typer.Option("0,1,2,10", "--days", help="Days: 0 is the survey, later days are evaluated."),
-        minutes: float = typer.Option(4.0, "--minutes", help="Survey length (minutes)."),
+        minutes: float = typer.Option(8.0, "--minutes", help="Survey length (minutes)."),
         test_minutes: float = typer.Option(2.0, "--test-minutes", help="Test walk length (minutes)."),
+        fps: float = typer.Option(3.0, "--fps", help="Camera records per second."),
         json_out: bool = JsonOpt,
     ) -> None:
         """Simulate a scenario, ingest day 0 into a site, localize every later day, print Table 1."""
         from dungeon.simulate.demo import run_demo
 
         res = run_demo(out_dir, seed=seed, days=parse_days(days), minutes=minutes, test_minutes=test_minutes,
-                       console=console, quiet=json_out)
+                       fps=fps, console=console, quiet=json_out)
         if json_out:
             print_json(res)
             return

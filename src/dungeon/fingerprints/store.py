@@ -105,6 +105,9 @@ MIGRATIONS: list[str] = [
 
 SCHEMA_VERSION = len(MIGRATIONS)
 
+#: SQLite files in a data directory that are not sites (the service's token store).
+RESERVED_NAMES = frozenset({"tokens"})
+
 
 def site_path(data_dir: str | Path | None, site: str) -> Path:
     """The SQLite file of ``site`` in ``data_dir`` (name checked for path characters)."""
@@ -114,7 +117,9 @@ def site_path(data_dir: str | Path | None, site: str) -> Path:
 def list_sites(data_dir: str | Path | None) -> list[str]:
     """Names of the sites in ``data_dir``."""
     d = resolve_data_dir(data_dir)
-    return sorted(p.stem for p in d.glob("*.sqlite")) if d.is_dir() else []
+    if not d.is_dir():
+        return []
+    return sorted(p.stem for p in d.glob("*.sqlite") if p.stem not in RESERVED_NAMES)
 
 
 def file_sha256(path: str | Path) -> str:

@@ -122,21 +122,25 @@ class ApVocabulary:
 
 def _encode_dict_impl(self: "ApVocabulary", scan: dict) -> tuple[np.ndarray, np.ndarray, int] | None:
     """dict BSSID -> dBm; None when a value needs the slow path (which raises the right error)."""
-    keys = [b.lower() for b in scan] if all(b.__class__ is str for b in scan) else None
-    if keys is None:
-        return None
-    try:
-        vals = np.fromiter(scan.values(), dtype=np.float64, count=len(scan))
-    except (TypeError, ValueError):
-        return None
-    if not ((vals >= RSSI_MIN) & (vals <= RSSI_MAX)).all() or len(set(keys)) != len(keys):
-        return None
     get = self.index.get
-    cols = np.fromiter((get(k, -1) for k in keys), dtype=np.int64, count=len(keys))
-    known = cols >= 0
-    if not known.all():
-        return cols[known], vals[known], len(keys)
-    return cols, vals, len(keys)
+    cols: list[int] = []
+    vals: list[float] = []
+    lowered = set()
+    try:
+        for b, v in scan.items():
+            key = b.lower()
+            lowered.add(key)
+            if not (RSSI_MIN <= v <= RSSI_MAX):  # False for NaN; TypeError for non-numbers
+                return None
+            c = get(key)
+            if c is not None:
+                cols.append(c)
+                vals.append(v)
+    except (TypeError, AttributeError):
+        return None
+    if len(lowered) != len(scan):
+        return None
+    return np.array(cols, dtype=np.int64), np.array(vals, dtype=np.float64), len(scan)
 
 
 ApVocabulary._encode_dict = _encode_dict_impl  # type: ignore[attr-defined]

@@ -443,7 +443,7 @@ class KNNLocalizer:
         if m == 1:
             r = [int(d.argmin())]
         else:
-            r = _topk(d[None, :], m)[0].tolist()
+            r = _topk1(d, m)
         dist = _root(d[r] + const, self.p).tolist()
         if k == 1:
             i = r[0]
@@ -487,6 +487,15 @@ def _root(d: np.ndarray, p: float) -> np.ndarray:
     if p == 1:
         return d
     return d ** (1.0 / p)
+
+
+def _topk1(d: np.ndarray, k: int) -> list[int]:
+    """:func:`_topk` for one row, with fewer array passes."""
+    if k >= len(d):
+        return np.argsort(d, kind="stable")[:k].tolist()
+    kth = np.partition(d, k - 1)[k - 1]
+    cand = np.flatnonzero(d <= kth)  # ascending row order, so a stable sort keeps ties first
+    return cand[np.argsort(d[cand], kind="stable")[:k]].tolist()
 
 
 def _topk(D: np.ndarray, k: int) -> np.ndarray:

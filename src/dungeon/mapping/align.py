@@ -420,9 +420,12 @@ def align_survey(
     builder: str = "quick",
     use_wifi: bool = True,
     publish: bool = True,
+    extend_site: bool = True,
     progress: Any = None,
 ) -> dict:
     """Align a survey (frame 'own') into the site frame, move its fingerprints, merge and publish.
+
+    With ``extend_site`` the aligned cloud joins the site cloud and the floor plans are redrawn.
 
     Nothing is written when the alignment is refused (:class:`AlignmentError`) or ambiguous.
     Returns a summary: transform, fitness, RMSE, yaw, who decided, the version published.
@@ -455,8 +458,11 @@ def align_survey(
             store.set_fingerprint_positions(own.ids, apply(t, own.positions))
         if publish and len(own):
             version = _merge_or_publish(store, int(survey_id), own.ids)
-        step("site cloud and floor plan")
-        merged = sc.extend_site_cloud(store, apply(t, src), from_survey=int(survey_id))
+        if extend_site:
+            step("site cloud and floor plan")
+            merged = sc.extend_site_cloud(store, apply(t, src), from_survey=int(survey_id))
+        else:
+            merged = tgt
         plans = sc.refresh_floorplans(store, merged)
     return {
         "survey": int(survey_id), "reference_survey": int(ref["id"]), "transform": t.tolist(),

@@ -95,12 +95,13 @@ def map_source(source: Any, out: Path, config: MapConfig | None = None,
     t0 = time.perf_counter()
 
     n_all = len(source.times_ns)
-    tick = progress("reading depth", n_all)
-    last = [0]
+    state: dict = {"tick": None, "last": 0}
 
     def on_frame(done: int, total: int) -> None:
-        tick(max(0, done - last[0]))
-        last[0] = done
+        if state["tick"] is None:
+            state["tick"] = progress("reading depth", total)
+        state["tick"](max(0, done - state["last"]))
+        state["last"] = done
 
     cache = fr.cache_frames(source, work / "frames", cfg.fragment, on_frame)
     timings["read_depth_s"] = time.perf_counter() - t0

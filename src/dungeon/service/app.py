@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any, Optional, TypeVar
 
-from fastapi import Depends, FastAPI, File, Form, Query, Request, UploadFile
+from fastapi import FastAPI, File, Form, Query, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -17,6 +17,7 @@ import pydantic_core
 from pydantic import BaseModel, ValidationError
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Route
 
 import dungeon
 from dungeon.config import check_site_name
@@ -201,17 +202,18 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             "reason": est.reason, "aps_heard": heard, "aps_used": int(est.aps_used), "neighbours": [],
         }
         if est.known:
-            p = [float(v) for v in est.position]
-            out["position"] = {"x": p[0], "y": p[1], "z": _num(p[2]) or 0.0}
-            u, v = e.plan(int(est.floor)).to_pixel(est.position[:2])
-            out["pixel"] = {"u": float(u), "v": float(v)}
+            x, y, z = est.position.tolist()
+            out["position"] = {"x": x, "y": y, "z": z if math.isfinite(z) else 0.0}
+            u, v = e.plan(int(est.floor)).pixel_of(x, y)
+            out["pixel"] = {"u": u, "v": v}
         if neighbours:
+            nbs = out["neighbours"]
             for n in est.neighbours:
                 pos = e.neighbour_position(n.fingerprint_id)
-                out["neighbours"].append({
+                nbs.append({
                     "fingerprint_id": int(n.fingerprint_id), "signal_distance": float(n.signal_distance),
                     "weight": float(n.weight),
-                    "position": None if pos is None else {"x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])},
+                    "position": None if pos is None else {"x": pos[0], "y": pos[1], "z": pos[2]},
                 })
         return out
 
@@ -219,11 +221,12 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         if not math.isfinite(float(p.position[0])):
             return {"time": p.time, "status": p.status, "position": None, "pixel": None, "floor": None,
                     "uncertainty_m": None, "velocity": None}
-        u, v = e.plan(int(p.floor)).to_pixel(p.position[:2])
+        x, y, z = p.position.tolist()
+        u, v = e.plan(int(p.floor)).pixel_of(x, y)
         return {
             "time": p.time, "status": p.status,
-            "position": {"x": float(p.position[0]), "y": float(p.position[1]), "z": _num(p.position[2]) or 0.0},
-            "pixel": {"u": float(u), "v": float(v)}, "floor": int(p.floor),
+            "position": {"x": x, "y": y, "z": z if math.isfinite(z) else 0.0},
+            "pixel": {"u": u, "v": v}, "floor": int(p.floor),
             "uncertainty_m": _num(p.uncertainty_m), "velocity": [float(x) for x in p.velocity],
         }
 
@@ -463,9 +466,16 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         engines.invalidate(site)
         return FastJSON({"site": site, "require_token": body.require_token})
 
-    # the hot paths are matched first (routing tests every route in order)
+    # The hot paths are matched first (routing tests every route in order), and served by plain
+    # Starlette routes calling the same endpoint functions: they take only the Request, so FastAPI's
+    # per-request machinery adds nothing; the FastAPI routes stay for the OpenAPI document.
     hot = {"/healthz", f"{API}/sites/{{site}}/locate", f"{API}/sites/{{site}}/sessions/{{session_id}}/scans"}
     app.router.routes.sort(key=lambda r: 0 if getattr(r, "path", None) in hot else 1)
+    app.router.routes[0:0] = [
+        Route(f"{API}/sites/{{site}}/locate", locate, methods=["POST"], include_in_schema=False),
+        Route(f"{API}/sites/{{site}}/sessions/{{session_id}}/scans", session_scan, methods=["POST"],
+              include_in_schema=False),
+    ]
 
     # -- the map page ---------------------------------------------------------------------------
     if WEB_DIR.is_dir():

@@ -46,6 +46,7 @@ class SiteEngine:
     require_token: bool | None = None
     checked_at: float = 0.0
     batcher: Any = None
+    positions_list: list | None = None
 
     def locate(self, scan: Mapping[str, float]) -> Estimate:
         """The localizer's answer for one scan."""
@@ -82,10 +83,12 @@ class SiteEngine:
         mask = self.table.floors == floor
         return fp.render_positions(pos, pos[mask] if mask.any() else pos)
 
-    def neighbour_position(self, fingerprint_id: int) -> np.ndarray | None:
-        """Site-frame position of a database fingerprint."""
+    def neighbour_position(self, fingerprint_id: int) -> list[float] | None:
+        """Site-frame position [x, y, z] of a database fingerprint."""
+        if self.positions_list is None:
+            self.positions_list = self.table.positions.tolist()
         r = self.row_of.get(int(fingerprint_id))
-        return None if r is None else self.table.positions[r]
+        return None if r is None else self.positions_list[r]
 
 
 class EngineCache:

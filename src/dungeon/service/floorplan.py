@@ -35,6 +35,11 @@ class FloorPlan:
         p = np.asarray(xy, dtype=float)
         return p @ self.world_to_pixel[:2, :2].T + self.world_to_pixel[:2, 2]
 
+    def pixel_of(self, x: float, y: float) -> tuple[float, float]:
+        """One site (x, y) to a pixel (u, v), in plain floats (the per-request path)."""
+        (a, b, c), (d, e, f) = self.world_to_pixel[0].tolist(), self.world_to_pixel[1].tolist()
+        return a * x + b * y + c, d * x + e * y + f
+
     def describe(self) -> dict:
         """JSON-friendly summary (no image)."""
         return {

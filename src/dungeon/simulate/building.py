@@ -74,6 +74,10 @@ class Building:
     corridor_y: list[float]  # x positions of the corridors running along y
     segments: list[tuple[tuple[float, float], tuple[float, float]]]  # kept corridor centre lines
     rooms: dict[int, tuple[float, float]] = field(default_factory=dict)  # room -> centre (x, y)
+    #: lift shaft (floors > 1): x0, y0, x1, y1 at the end of a dead-end corridor; its slab holes
+    #: connect the floors and its door faces the corridor. None for one floor.
+    lift: tuple[float, float, float, float] | None = None
+    lift_node: tuple[float, float] | None = None  # corridor centre-line end at the lift
 
     # --- queries -------------------------------------------------------------------------
     @property
@@ -126,6 +130,7 @@ class Building:
             "doors": [list(map(float, d)) for d in self.doors],
             "furniture": self.furniture.round(4).tolist(),
             "corridor_centrelines": [[list(a), list(b)] for a, b in self.segments],
+            "lift_shaft": None if self.lift is None else list(self.lift),
         }
 
     def mesh(self):
@@ -161,7 +166,12 @@ class Building:
             quads.append(np.stack([a, b, c, d], 1))
             W, D = p.width, p.depth
             for z in (z0, z1):
-                quads.append(np.array([[[0, 0, z], [W, 0, z], [W, D, z], [0, D, z]]], dtype=float))
+                quads.append(_slab(W, D, z, self.lift, bottom=(z == z0 and f == 0), top=(z == z1 and f == p.floors - 1)))
+            if self.lift is not None and f < p.floors - 1:  # shaft walls through the slab gap
+                x0, y0, x1, y1 = self.lift
+                za, zb = z1, self.floor_z(f + 1)
+                for (ax, ay), (bx, by) in (((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)), ((x1, y1), (x0, y1)), ((x0, y1), (x0, y0))):
+                    quads.append(np.array([[[ax, ay, za], [bx, by, za], [bx, by, zb], [ax, ay, zb]]], dtype=float))
             for bx in self.furniture:
                 x0, y0, _, x1, y1, h = bx
                 quads.append(_box_quads(x0, y0, z0, x1, y1, z0 + h))
@@ -185,6 +195,15 @@ class Building:
             "n_walls": int(len(self.walls)),
             "n_doors": len(self.doors),
         }
+
+
+def _slab(W: float, D: float, z: float, hole, bottom: bool, top: bool) -> np.ndarray:
+    """A floor or ceiling quad over the footprint, minus the lift shaft (kept at the very bottom/top)."""
+    if hole is None or bottom or top:
+        return np.array([[[0, 0, z], [W, 0, z], [W, D, z], [0, D, z]]], dtype=float)
+    x0, y0, x1, y1 = hole
+    rects = [(0, 0, W, y0), (0, y1, W, D), (0, y0, x0, y1), (x1, y0, W, y1)]
+    return np.array([[[a, b, z], [c, b, z], [c, d, z], [a, d, z]] for a, b, c, d in rects if c > a and d > b], dtype=float)
 
 
 def _box_quads(x0: float, y0: float, z0: float, x1: float, y1: float, z1: float) -> np.ndarray:
@@ -256,6 +275,8 @@ def make_building(params: BuildingParams | None = None, **overrides) -> Building
             drop = rng.choice(len(segs), size=min(n_remove, max(0, len(segs) - 3)), replace=False)
             keep = [s for i, s in enumerate(segs) if i not in set(drop.tolist())]
         stubs = stub if p.symmetric else [s for s in stub if rng.random() < 0.35]
+        if p.floors > 1 and not stubs:  # the lift shaft sits at the end of a dead-end corridor
+            stubs = [stub[int(rng.integers(len(stub)))]]
         corridor = mask_of(keep + stubs)
         _, ncomp = ndimage.label(corridor)
         nodes = {pt for seg in keep for pt in seg}
@@ -331,6 +352,18 @@ def make_building(params: BuildingParams | None = None, **overrides) -> Building
         rooms[k] = (float((ii.mean() + sl[1].start + 0.5) * r), float((jj.mean() + sl[0].start + 0.5) * r))
 
     door_mask, doors = _place_doors(labels, rooms, p, rng)
+    lift = lift_node = None
+    if p.floors > 1:
+        (ex, ey), (sx, sy) = stubs[0][1], stubs[0][0]  # stub runs from the grid (s) to its end (e)
+        ux, uy = np.sign(ex - sx), np.sign(ey - sy)
+        ends = (ex + ux * hw, ey + uy * hw)  # the corridor's end wall
+        if ux != 0:
+            xa, xb = sorted((ends[0], ends[0] - ux * p.corridor_width))
+            lift = (float(xa), float(ey - hw), float(xb), float(ey + hw))
+        else:
+            ya, yb = sorted((ends[1], ends[1] - uy * p.corridor_width))
+            lift = (float(ex - hw), float(ya), float(ex + hw), float(yb))
+        lift_node = (float(ex), float(ey))
     walls, kinds = _extract_walls(labels, door_mask, r)
     furniture = _place_furniture(keep, labels, p, rng)
     return Building(
@@ -344,6 +377,8 @@ def make_building(params: BuildingParams | None = None, **overrides) -> Building
         corridor_y=cx,
         segments=[((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))) for a, b in keep + stubs],
         rooms=rooms,
+        lift=lift,
+        lift_node=lift_node,
     )
 
 

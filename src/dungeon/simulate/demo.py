@@ -57,13 +57,14 @@ def _stage(state: DemoState, name: str, fn: Callable[[], Any], say: Callable[[st
 
 
 # --------------------------------------------------------------------------- stages
-def stage_simulate(state: DemoState, minutes: float, test_minutes: float, fps: float, progress=None):
+def stage_simulate(state: DemoState, minutes: float, test_minutes: float, fps: float, progress=None,
+                   building: dict | None = None):
     """Write the scenario (day-0 survey + test walks)."""
     from dungeon.simulate.scenario import simulate_scenario
 
     state.scenario = simulate_scenario(
         state.work / "scenario", seed=state.seed, days=state.days, minutes=minutes, test_minutes=test_minutes,
-        walk={"fps": fps}, tz=TZ, progress=progress,
+        building=building, walk={"fps": fps}, tz=TZ, progress=progress,
     )
     return state.scenario
 
@@ -151,13 +152,21 @@ def run_demo(
     out: str | Path | None = None,
     seed: int = 7,
     days: list[int] | tuple[int, ...] = (0, 1, 2, 10),
-    minutes: float = 4.0,
+    minutes: float = 8.0,
     test_minutes: float = 2.0,
-    fps: float = 5.0,
+    fps: float = 3.0,
+    building: dict | None = None,
     console=None,
     quiet: bool = False,
 ) -> dict:
-    """Run every stage; returns a JSON-ready summary (per-day Table 1, stage status, paths)."""
+    """Run every stage; returns a JSON-ready summary (per-day Table 1, stage status, paths).
+
+    Default: an Equad-like 100 m x 80 m floor, an 8-minute survey and 2-minute test walks with
+    camera records at 3 fps (enough for the WiFi stages; the LiDAR stages may want more).
+    """
+    from dungeon.simulate.realism import EQUAD_LIKE
+
+    building = dict(EQUAD_LIKE) if building is None else building
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     work = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="dungeon-demo-"))
@@ -187,7 +196,7 @@ def run_demo(
         prog.update(tasks[what], completed=done, total=total)
 
     with prog:
-        sim = _stage(state, "simulate", lambda: stage_simulate(state, minutes, test_minutes, fps, bar), say)
+        sim = _stage(state, "simulate", lambda: stage_simulate(state, minutes, test_minutes, fps, bar, building), say)
         if sim is None:
             return _summary(state, t0, None)
         ok = _stage(state, "ingest day 0", lambda: stage_ingest(state, ingest_bar), say)

@@ -36,6 +36,8 @@ class WalkParams:
     lateral_drift: float = 0.005  # random-walk translation error per metre walked
     vertical_drift_m_per_sqrt_min: float = 0.01
     jitter_m: float = 0.002
+    floors: tuple[int, ...] = (0,)  # floors to survey in turn (riding the lift between them)
+    ride_s: float = 10.0
 
 
 @dataclass
@@ -48,7 +50,7 @@ class Walk:
     arkit_to_building: np.ndarray  # (4, 4)
     true_c2w: np.ndarray  # (N, 4, 4) true camera-to-ARKit-world
     reported_c2w: np.ndarray  # (N, 4, 4) drifting poses as ARKit would report them
-    floor: int = 0
+    floor: int = 0  # the first floor walked
 
     @property
     def phone_pos_b(self) -> np.ndarray:
@@ -120,6 +122,57 @@ def _smooth(x: np.ndarray, n: int) -> np.ndarray:
     return out[n:-n]
 
 
+def _shortest(nodes: np.ndarray, edges: list[tuple[int, int]], a: int, b: int) -> list[int]:
+    """Node indices of the shortest corridor path a -> b (Dijkstra on a small graph)."""
+    import heapq
+
+    adj: dict[int, list[tuple[int, float]]] = {i: [] for i in range(len(nodes))}
+    for i, j in edges:
+        w = float(np.linalg.norm(nodes[i] - nodes[j]))
+        adj[i].append((j, w))
+        adj[j].append((i, w))
+    dist, prev, pq = {a: 0.0}, {}, [(0.0, a)]
+    while pq:
+        d, u = heapq.heappop(pq)
+        if u == b:
+            break
+        if d > dist.get(u, np.inf):
+            continue
+        for v, w in adj[u]:
+            if d + w < dist.get(v, np.inf):
+                dist[v], prev[v] = d + w, u
+                heapq.heappush(pq, (d + w, v))
+    path = [b]
+    while path[-1] != a:
+        path.append(prev[path[-1]])
+    return path[::-1]
+
+
+def _leg(wp: np.ndarray, p: WalkParams, rng: np.random.Generator, n_max: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Frames along corner-rounded waypoints at a slowly varying speed: xy (N, 2), heading (N,)."""
+    dt = 1.0 / p.fps
+    path = _resample(wp, 0.05)
+    path = _smooth(path, int(1.6 / 0.05))  # round the corners over ~1.6 m
+    if len(path) < 2:
+        path = np.vstack([wp[:1], wp[:1] + 1e-3])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    n = int(s[-1] / p.speed * p.fps) + 1 if n_max is None else n_max
+    t = np.arange(n) * dt
+    v = p.speed * (1.0 + 0.12 * np.sin(2 * np.pi * t / 23.0 + rng.uniform(0, 6)) + 0.05 * np.sin(2 * np.pi * t / 5.3))
+    dist = np.concatenate([[0.0], np.cumsum(v[:-1] * dt)])
+    if n_max is None:
+        dist = dist[dist <= s[-1]]
+    dist = np.minimum(dist, s[-1])
+    xy = np.stack([np.interp(dist, s, path[:, 0]), np.interp(dist, s, path[:, 1])], 1)
+    ah = np.minimum(dist + 0.6, s[-1])
+    d = np.stack([np.interp(ah, s, path[:, 0]), np.interp(ah, s, path[:, 1])], 1) - xy
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    still = np.hypot(d[:, 0], d[:, 1]) < 1e-3
+    for i in np.nonzero(still)[0]:  # hold the heading when standing still
+        heading[i] = heading[i - 1] if i > 0 else heading[i]
+    return xy, np.unwrap(heading)
+
+
 def simulate_walk(
     building: Building,
     minutes: float,
@@ -127,32 +180,53 @@ def simulate_walk(
     params: WalkParams | None = None,
     floor: int = 0,
 ) -> Walk:
-    """A walk of ``minutes`` along the corridors of ``floor``: true poses and drifting ARKit poses."""
+    """A walk of ``minutes`` along the corridors: true poses and drifting ARKit poses.
+
+    With ``params.floors`` listing several floors (and a building with a lift), the walk covers
+    each floor in turn and rides the lift between them; otherwise it stays on ``floor``.
+    """
     p = params or WalkParams()
     duration = minutes * 60.0
-    wp = plan_route(building, p.speed * duration * 1.05 + 5.0, rng)
-    # speed varies slowly (stops at corners are implicit in the smoothing)
-    dt = 1.0 / p.fps
-    path = _resample(wp, 0.05)
-    path = _smooth(path, int(1.6 / 0.05))  # round the corners over ~1.6 m
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
-    n = int(duration * p.fps)
-    t = np.arange(n) * dt
-    v = p.speed * (1.0 + 0.12 * np.sin(2 * np.pi * t / 23.0 + rng.uniform(0, 6)) + 0.05 * np.sin(2 * np.pi * t / 5.3))
-    dist = np.concatenate([[0.0], np.cumsum(v[:-1] * dt)])
-    dist = np.minimum(dist, s[-1])
-    xy = np.stack([np.interp(dist, s, path[:, 0]), np.interp(dist, s, path[:, 1])], 1)
-    # heading from the direction of travel, smoothed
-    ahead = np.stack([np.interp(np.minimum(dist + 0.6, s[-1]), s, path[:, 0]), np.interp(np.minimum(dist + 0.6, s[-1]), s, path[:, 1])], 1)
-    d = ahead - xy
-    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-    for i in range(1, n):  # hold the heading when standing still
-        if np.hypot(*d[i]) < 1e-3:
-            heading[i] = heading[i - 1]
+    n_total = int(duration * p.fps)
+    floors = tuple(p.floors) if (len(p.floors) > 1 and building.lift_node is not None) else (floor,)
+    if any(f < 0 or f >= building.params.floors for f in floors):
+        from dungeon.errors import ConfigError
+
+        raise ConfigError(f"walk floors {floors} outside the building's {building.params.floors} floors", field="floors")
+    xs, hs, zs = [], [], []
+    if len(floors) == 1:
+        wp = plan_route(building, p.speed * duration * 1.05 + 5.0, rng)
+        xy, hd = _leg(wp, p, rng, n_total)
+        xs, hs, zs = [xy], [hd], [np.full(len(xy), building.floor_z(floors[0]))]
+    else:
+        nodes, edges = building.corridor_graph()
+        lift = int(np.argmin(np.linalg.norm(nodes - np.array(building.lift_node), axis=1)))
+        n_ride = int(p.ride_s * p.fps)
+        per = (duration - p.ride_s * (len(floors) - 1)) / len(floors)
+        for k, f in enumerate(floors):
+            last = k == len(floors) - 1
+            wp = plan_route(building, p.speed * per * (1.05 if last else 0.7), rng, start=lift)
+            if not last:  # come back to the lift
+                end = int(np.argmin(np.linalg.norm(nodes - wp[-1], axis=1)))
+                wp = np.vstack([wp, nodes[_shortest(nodes, edges, end, lift)[1:]]])
+            xy, hd = _leg(wp, p, rng, None if not last else max(1, n_total - sum(len(x) for x in xs)))
+            xs.append(xy)
+            hs.append(hd)
+            zs.append(np.full(len(xy), building.floor_z(f)))
+            if not last:  # ride: stand in the shaft, turn round, go up or down
+                u = (1 - np.cos(np.linspace(0, np.pi, n_ride))) / 2
+                xs.append(np.repeat(xy[-1:], n_ride, 0))
+                hs.append(hd[-1] + np.pi * u)
+                zs.append(building.floor_z(f) + (building.floor_z(floors[k + 1]) - building.floor_z(f)) * u)
+    xy, heading, zfloor = np.concatenate(xs), np.concatenate(hs), np.concatenate(zs)
+    # keep the heading continuous across legs
+    heading = np.unwrap(heading)
+    n = len(xy)
+    t = np.arange(n) / p.fps
     normal = np.stack([-np.sin(heading), np.cos(heading)], 1)
     wander = p.lateral_m * np.sin(2 * np.pi * t / 17.0 + rng.uniform(0, 6)) * np.sin(2 * np.pi * t / 41.0 + 1.0)
     xy = xy + normal * wander[:, None]
-    z = building.floor_z(floor) + p.camera_height + 0.015 * np.sin(2 * np.pi * t * 1.8)
+    z = zfloor + p.camera_height + 0.015 * np.sin(2 * np.pi * t * 1.8)
     pos_b = np.column_stack([xy, z])
     yaw = heading + np.deg2rad(p.sweep_deg) * np.sin(2 * np.pi * t / p.sweep_period_s + rng.uniform(0, 6))
     pitch = np.deg2rad(p.pitch_deg) + np.deg2rad(3.0) * np.sin(2 * np.pi * t / 9.0)
@@ -172,7 +246,7 @@ def simulate_walk(
     reported = arkit_drift(true_c2w, t, p, rng)
     keep = rng.random(n) >= p.drop_prob
     keep[0] = True
-    return Walk(t[keep], pos_b[keep], rot_b[keep], T, true_c2w[keep], reported[keep], floor)
+    return Walk(t[keep], pos_b[keep], rot_b[keep], T, true_c2w[keep], reported[keep], floors[0])
 
 
 def camera_rotation(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:

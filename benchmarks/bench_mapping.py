@@ -1,0 +1,96 @@
+"""Time and peak memory of `dungeon map` on a simulated survey (default: 30 minutes, 100 m x 120 m floor).
+
+    .venv/bin/python benchmarks/bench_mapping.py --minutes 30 --workers 2
+
+Prints the simulation time (not part of mapping), each mapping stage's time, peak resident memory
+of the main process and of the worker processes, the trajectory error before and after, and the
+ratio of mapping time to walk time (goal: below 1). With ``--minutes`` shorter than 30 it also
+prints a linear extrapolation to 30 minutes (fragments and loop pairs both grow linearly, since
+loop candidates are capped per fragment), labelled as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _ate(est: np.ndarray, truth: np.ndarray) -> float:
+    a, b = est - est.mean(0), truth - truth.mean(0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return float(np.sqrt(((a @ r.T - b) ** 2).sum(1).mean()))
+
+
+def main() -> int:
+    """Run the benchmark and print its figures."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--fps", type=float, default=5.0, help="camera records a second written by the simulator")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--width", type=float, default=100.0)
+    ap.add_argument("--depth", type=float, default=120.0)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--keep", type=Path, default=None, help="keep the simulated survey and map here")
+    args = ap.parse_args()
+
+    from dungeon.mapping.pipeline import MapConfig, map_recording, with_overrides
+    from dungeon.simulate.scenario import simulate_scenario
+
+    root = args.keep or Path(tempfile.mkdtemp(prefix="bench_mapping_"))
+    try:
+        t = time.perf_counter()
+        if not (root / "day00").is_dir():
+            simulate_scenario(root, seed=args.seed, days=(0,), minutes=args.minutes,
+                              building={"width": args.width, "depth": args.depth}, walk={"fps": args.fps})
+        sim_s = time.perf_counter() - t
+        day = root / "day00"
+        rec = next(p for p in day.iterdir() if p.is_dir() and p.name != "truth")
+        depth_mb = sum(p.stat().st_size for p in rec.iterdir()) / 1e6
+        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        cfg = with_overrides(MapConfig(), workers=args.workers)
+        t = time.perf_counter()
+        res = map_recording(rec, root / "map", cfg)
+        map_s = time.perf_counter() - t
+        rss_main = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        rss_child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        truth = np.array([json.loads(x)["location"] for x in (day / "truth" / "trajectory.jsonl").read_text().splitlines()])
+        before, after = _ate(res.raw.positions, truth), _ate(res.trajectory.positions, truth)
+    finally:
+        if args.keep is None:
+            shutil.rmtree(root, ignore_errors=True)
+
+    walk_s = args.minutes * 60
+    print(f"survey: {args.minutes:g} min simulated walk, {args.width:g} m x {args.depth:g} m floor, "
+          f"{res.stats['frames']} camera frames at {args.fps:g} fps, recording {depth_mb:.0f} MB "
+          f"(simulation took {sim_s:.0f} s, not counted)")
+    print(f"mapping on {args.workers} workers: {map_s:.1f} s = {map_s / walk_s:.2f} x the walk "
+          f"(goal < 1.00)")
+    print("where the time goes:")
+    for k, v in res.timings.items():
+        if k != "total_s":
+            print(f"  {k[:-2]:<14} {v:8.1f} s  {100 * v / max(res.timings['total_s'], 1e-9):5.1f} %")
+    s = res.stats
+    print(f"fragments {s['fragments']}, frames used {s['frames_used']}, loop candidates {s['loop_candidates']}, "
+          f"verified {s['loops_accepted']}, kept {s['loop_edges_kept']}, cloud {s['cloud_points']} points")
+    print(f"peak RSS: main {rss_main:.0f} MB (before mapping {rss0:.0f} MB), largest worker {rss_child:.0f} MB")
+    print(f"trajectory error (RMSE after rigid alignment): raw {before:.3f} m -> corrected {after:.3f} m "
+          f"(ratio {after / before:.2f})")
+    if args.minutes < 30:
+        k = 30.0 / args.minutes
+        print(f"EXTRAPOLATED to 30 min (x{k:.1f}, linear): about {map_s * k / 60:.1f} min "
+              f"= {map_s / walk_s:.2f} x the walk; measured only {args.minutes:g} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
