@@ -25,6 +25,8 @@ def check_site_name(site: str) -> str:
             "(no path characters)",
             field="site",
         )
+    if site.lower() == "tokens":
+        raise ConfigError("site name 'tokens' is reserved (the service's token store)", field="site")
     return site
 
 

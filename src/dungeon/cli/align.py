@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from dungeon.cli.common import DataDirOpt, JsonOpt, SiteOpt, console, out, print_json
@@ -47,10 +48,18 @@ def register(app: typer.Typer) -> None:
                              eval_dist=2.5 * voxel, min_fitness=min_fitness, max_rmse=max_rmse)
         t0 = time.perf_counter()
         with SiteStore.open(data_dir, site) as store:
-            with console.status("aligning") as status:
+            with Progress(SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                          TimeElapsedColumn(), console=console, transient=True) as bars:
+                stage = bars.add_task("aligning", total=None)
+
+                def map_progress(what: str, total: int):
+                    task = bars.add_task(f"  map: {what}", total=total)
+                    return lambda n=1: bars.advance(task, n)
+
                 res = align_survey(
-                    store, survey, params=params, builder=builder, use_wifi=wifi, publish=publish, extend_site=extend_site,
-                    progress=lambda msg: status.update(f"aligning: {msg}"),
+                    store, survey, params=params, builder=builder, use_wifi=wifi, publish=publish,
+                    extend_site=extend_site, progress=lambda msg: bars.update(stage, description=f"aligning: {msg}"),
+                    map_progress=map_progress,
                 )
         res["seconds"] = time.perf_counter() - t0
         if json_out:

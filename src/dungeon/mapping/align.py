@@ -422,6 +422,7 @@ def align_survey(
     publish: bool = True,
     extend_site: bool = True,
     progress: Any = None,
+    map_progress: Any = None,
 ) -> dict:
     """Align a survey (frame 'own') into the site frame, move its fingerprints, merge and publish.
 
@@ -441,9 +442,9 @@ def align_survey(
             " nothing to align", field="survey")
     ref = sc.reference_survey(store)
     step("survey cloud")
-    src = sc.survey_cloud(store, int(survey_id), builder=builder, progress=step)
+    src = sc.survey_cloud(store, int(survey_id), builder=builder, progress=step, map_progress=map_progress)
     step("site cloud")
-    tgt = sc.site_cloud(store, builder=builder, progress=step)
+    tgt = sc.site_cloud(store, builder=builder, progress=step, map_progress=map_progress)
     survey_fps = store.load_table(survey_id=int(survey_id)) if use_wifi else None
     site_fps = store.load_table() if use_wifi else None
     result = align_clouds(src, tgt, params=params, survey_fps=survey_fps, site_fps=site_fps, progress=step)

@@ -85,6 +85,14 @@ def map_source(source: Any, out: Path, config: MapConfig | None = None,
                progress: Progress | None = None, inputs: dict | None = None) -> MapResult:
     """Map any recording-like source (``times_ns``, ``camera_to_world``, ``iter_frames``...)."""
     cfg = (config or MapConfig()).check()
+    try:
+        return _map(source, Path(out), cfg, progress, inputs)
+    finally:
+        if not cfg.keep_work:
+            shutil.rmtree(Path(out) / "work", ignore_errors=True)
+
+
+def _map(source: Any, out: Path, cfg: MapConfig, progress: Progress | None, inputs: dict | None) -> MapResult:
     progress = progress or _no_progress
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

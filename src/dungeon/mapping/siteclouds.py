@@ -68,6 +68,7 @@ def multiscan_source(survey: dict) -> Path | None:
 def survey_cloud(
     store: "SiteStore", survey_id: int, *, builder: str = "quick", map_root: Path | None = None,
     voxel: float = 0.05, stride: int = 5, progress: Callable[[str], None] | None = None,
+    map_progress: Any = None,
 ) -> np.ndarray:
     """A survey's cloud (M, 3) in its own frame (z up), built and cached as an asset if missing."""
     if builder not in BUILDERS:
@@ -95,7 +96,7 @@ def survey_cloud(
             out = (map_root or store.path.parent / "maps") / store.site / f"survey-{survey_id}"
             if progress:
                 progress(f"mapping survey {survey_id} ({folder.name})")
-            res = map_recording(folder, out)
+            res = map_recording(folder, out, progress=map_progress)
             pts = arkit_to_site(qc.read_ply(out / "cloud.ply"))
             meta["map_dir"] = str(res.out)
             store.update_survey(survey_id, meta=meta)
