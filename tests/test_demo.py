@@ -38,9 +38,8 @@ def test_truth_in_site_matches_the_ingested_frame(tmp_path: Path):
     stage_ingest(st)
     with SiteStore.open(st.data_dir, SITE, readonly=True) as store:
         table = store.load_table()
-    truth = truth_in_site(st, 0, table.times)  # fingerprint times are on the camera clock
     clock = json.loads((st.scenario.day(0).truth / "clock.json").read_text())
-    # camera clock vs phone clock differ by a known amount: correct for it
+    # fingerprint times are on the camera (iPad) clock; truth_in_site takes phone-clock times
     truth = truth_in_site(st, 0, table.times + clock["phone_minus_ipad_s"])
     err = np.linalg.norm(table.positions - truth, axis=1)
     assert np.median(err) < 0.7

@@ -46,6 +46,42 @@ class Neighbours:
     aps_used: np.ndarray  # (n,) int64 known APs heard by each query
 
 
+class QueryBatch:
+    """Encoded queries in CSR form (vocabulary columns, shifted values); a sequence of (cols, vals)."""
+
+    __slots__ = ("indptr", "cols", "vals", "lengths")
+
+    def __init__(self, indptr: np.ndarray, cols: np.ndarray, vals: np.ndarray) -> None:
+        self.indptr, self.cols, self.vals = indptr, cols, vals
+        self.lengths = np.diff(indptr)
+
+    @staticmethod
+    def from_pairs(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> "QueryBatch":
+        """From a list of (cols, vals)."""
+        n = np.fromiter((len(c) for c, _ in pairs), dtype=np.int64, count=len(pairs))
+        if not len(pairs):
+            return QueryBatch(np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0))
+        return QueryBatch(np.concatenate([[0], np.cumsum(n)]), np.concatenate([c for c, _ in pairs]),
+                          np.concatenate([v for _, v in pairs]).astype(np.float64))
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    def __getitem__(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        a, b = self.indptr[i], self.indptr[i + 1]
+        return self.cols[a:b], self.vals[a:b]
+
+    def __iter__(self):  # noqa: ANN204
+        return (self[i] for i in range(len(self)))
+
+    def take(self, rows: np.ndarray) -> "QueryBatch":
+        """The queries ``rows`` as a new batch."""
+        L = self.lengths[rows]
+        total = int(L.sum())
+        offs = np.repeat(self.indptr[rows] - (np.cumsum(L) - L), L) + np.arange(total)
+        return QueryBatch(np.concatenate([[0], np.cumsum(L)]), self.cols[offs], self.vals[offs])
+
+
 class KNNLocalizer:
     """k-NN over WiFi fingerprints. ``__init__`` only stores parameters (see module docs)."""
 
@@ -193,7 +229,7 @@ class KNNLocalizer:
                 cols, vals = cols[keep], vals[keep]
         return cols, vals
 
-    def _encode_table(self, table: FingerprintTable) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _encode_table(self, table: FingerprintTable) -> QueryBatch:
         """Each row of a table as (columns, shifted values) in this vocabulary."""
         check_table_rssi(table, "query table")
         cols = self.vocabulary_.columns_of(table.bssids)
@@ -203,11 +239,9 @@ class KNNLocalizer:
         cmap = cols[known]
         r_idx, c_idx = np.nonzero(v)
         counts = np.bincount(r_idx, minlength=len(v))
-        cs = np.split(cmap[c_idx], np.cumsum(counts)[:-1])
-        vs = np.split(v[r_idx, c_idx], np.cumsum(counts)[:-1])
-        return list(zip(cs, vs))
+        return QueryBatch(np.concatenate([[0], np.cumsum(counts)]), cmap[c_idx], v[r_idx, c_idx])
 
-    def _encode_many(self, scans: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _encode_many(self, scans: Any) -> QueryBatch:
         if isinstance(scans, FingerprintTable):
             return self._encode_table(scans)
         out = []
@@ -216,7 +250,7 @@ class KNNLocalizer:
                 out.append(self._encode_scan(s))
             except InputError as exc:
                 raise InputError(f"scan {i}: {exc.message}", field=exc.field) from None
-        return out
+        return QueryBatch.from_pairs(out)
 
     # ------------------------------------------------------------------ distances
     def _sparse_dist(self, cols: np.ndarray, vals: np.ndarray, const: bool = True) -> np.ndarray:
@@ -256,19 +290,19 @@ class KNNLocalizer:
         if self.p == 2:
             import scipy.sparse as sp
 
-            nq = np.fromiter((len(c) for c, _ in enc), dtype=np.int64, count=n)
-            V = np.concatenate([v for _, v in enc])
-            S = sp.csr_matrix((V, np.concatenate([c for c, _ in enc]),
-                               np.concatenate([[0], np.cumsum(nq)])), shape=(n, self.X_.shape[1]))
+            if not isinstance(enc, QueryBatch):
+                enc = QueryBatch.from_pairs(enc)
+            nq, V = enc.lengths, enc.vals
+            S = sp.csr_matrix((V.copy(), enc.cols, enc.indptr), shape=(n, self.X_.shape[1]))
             D = np.add(self.rowpow_[None, :],
                        np.bincount(np.repeat(np.arange(n), nq), V * V, minlength=n)[:, None])
             S.data *= -2.0
             if not _product_into(S, self.XTs_, D):
                 D += (S @ self.XTs_).toarray()
             return D
-        nq = np.fromiter((len(c) for c, _ in enc), dtype=np.int64, count=n)
-        C = np.concatenate([c for c, _ in enc])
-        V = np.concatenate([v for _, v in enc])
+        if not isinstance(enc, QueryBatch):
+            enc = QueryBatch.from_pairs(enc)
+        nq, C, V = enc.lengths, enc.cols, enc.vals
         qi = np.repeat(np.arange(n, dtype=np.int64), nq)
         starts = self.col_ptr_[C]
         L = self.col_len_[C]
@@ -328,16 +362,18 @@ class KNNLocalizer:
         enc = self._encode_many(scans)
         return self._kneighbors_encoded(enc, k, backend or self._pick_backend(len(enc)), exclude)
 
-    def _kneighbors_encoded(self, enc: list, k: int, backend: str, exclude: Any = None) -> Neighbours:
+    def _kneighbors_encoded(self, enc: Any, k: int, backend: str, exclude: Any = None) -> Neighbours:
+        if not isinstance(enc, QueryBatch):
+            enc = QueryBatch.from_pairs(enc)
         n = len(enc)
         rows = np.full((n, k), -1, dtype=np.int64)
         dist = np.full((n, k), np.nan)
-        aps = np.array([len(c) for c, _ in enc], dtype=np.int64)
+        aps = enc.lengths.astype(np.int64)
         known = np.flatnonzero(aps > 0)
         chunk = max(8, (1 << 22) // self.n_fingerprints_) if backend == "sparse" else _CHUNK
         for s in range(0, len(known), chunk):
             blk = known[s:s + chunk]
-            D = self._block_dist([enc[i] for i in blk], backend)
+            D = self._block_dist(enc.take(blk), backend)
             if exclude is not None:
                 for j, i in enumerate(blk):
                     ex = exclude(i)
@@ -395,11 +431,9 @@ class KNNLocalizer:
         return est
 
     def _search_k(self) -> int:
-        from dungeon.localize.uncertainty import SPREAD_NEIGHBOURS
-
         m = self.k
         if self.uncertainty_ is not None:
-            m = max(m, SPREAD_NEIGHBOURS)
+            m = max(m, SPREAD_M)
         return min(m, self.n_fingerprints_)
 
     def predict(self, scans: Sequence[Mapping[str, float]] | FingerprintTable,
@@ -444,7 +478,8 @@ class KNNLocalizer:
             r = [int(d.argmin())]
         else:
             r = _topk1(d, m)
-        dist = _root(d[r] + const, self.p).tolist()
+        dd = d[r] + const
+        dist = (np.sqrt(np.maximum(dd, 0.0)) if self.p == 2 else _root(dd, self.p)).tolist()
         if k == 1:
             i = r[0]
             pos = self.positions_[i].copy()

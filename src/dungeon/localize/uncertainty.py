@@ -29,7 +29,7 @@ import numpy as np
 if TYPE_CHECKING:
     from dungeon.localize.knn import KNNLocalizer, Neighbours
 
-SPREAD_NEIGHBOURS = 5
+SPREAD_NEIGHBOURS = 5  # keep equal to knn.SPREAD_M
 MAX_QUERIES = 800
 MIN_QUERIES = 20
 SEED = 20231206

@@ -47,7 +47,9 @@ class AlignParams:
     eval_dist: float = 0.25  # inlier distance for fitness / RMSE
     min_fitness: float = 0.5
     max_rmse: float = 0.15
-    ambiguity_ratio: float = 0.85  # hypotheses with fitness >= ratio * best compete
+    ambiguity_ratio: float = 0.85  # hypotheses with fitness >= ratio * best compete...
+    rival_yaw_deg: float = 15.0  # ...when they differ from the best by more than this yaw
+    rival_shift_m: float = 2.0  # ...or this shift
     wifi_k: int = 3
     wifi_margin: float = 0.8  # the winner's WiFi residual must be < margin * runner-up's
     max_wifi_residual_m: float = 10.0
@@ -346,12 +348,18 @@ def align_clouds(
             f"alignment refused: no hypothesis fits (best fitness {coarse[0].fitness:.2f} at "
             f"{2 * p.coarse_voxel:g} m, need >= {p.min_fitness}) - is the survey of this site?", field="survey")
     # only hypotheses that can still compete get the (costly) fine refinement
-    # only hypotheses that can still compete get the (costly) fine refinement
     coarse = [h for h in coarse if h.fitness >= 0.7 * coarse[0].fitness][: p.fine_hypotheses]
     s_pcd, t_pcd = _pcd(src, p.voxel, max_points=p.max_source_points), _pcd(tgt, p.voxel)
     uniq = _unique([refine(h, s_pcd, t_pcd, p.voxel, p.eval_dist, stages=(2.0, 1.0)) for h in coarse])
     best = uniq[0]
-    competing = [h for h in uniq if h.fitness >= p.ambiguity_ratio * best.fitness]
+    # rivals: alignments that fit about as well and are really different (a mirror image, a
+    # corridor shift), not a second ICP minimum next to the best one
+    competing = [best]
+    for h in uniq[1:]:
+        if h.fitness >= p.ambiguity_ratio * best.fitness and all(
+            _distinct_t(h.transform, c.transform, p.rival_yaw_deg, p.rival_shift_m) for c in competing
+        ):
+            competing.append(h)
     decided_by = "geometry"
     residual = None
     anchors = None

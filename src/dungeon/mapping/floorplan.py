@@ -161,7 +161,7 @@ def floorplan_from_cloud(
 ) -> list[FloorPlan]:
     """One floor plan per floor found in ``points`` (a height band above each floor, rasterized)."""
     if not isinstance(px_per_m, (int, float, np.number)):
-        raise TypeError("px_per_m must be a number (to write a map folder's plans use write_map_floorplans)")
+        raise TypeError(f"px_per_m must be a number, got {type(px_per_m).__name__}")
     if px_per_m <= 0:
         raise InputError(f"px_per_m must be positive, got {px_per_m}", field="px_per_m")
     if not band[0] < band[1]:
@@ -335,30 +335,3 @@ def walls_from_json(path: Any) -> np.ndarray:
             raise InputError(f"wall {i} is not [x0, y0, x1, y1]", path=p, field="walls") from exc
     return np.asarray(segs, float).reshape(-1, 4)
 
-
-def write_map_floorplans(points_arkit: np.ndarray, out: Any, px_per_m: float = 10.0) -> dict:
-    """A map folder's floor plans from its ARKit-frame cloud: ``floorplan.png`` (floor 0),
-    ``floorplan-<n>.png`` when there are several floors, and ``floorplan.json`` with each
-    plan's transform (``world_to_pixel`` 2x3 and ``site_to_pixel`` 3x3, site = arkit_to_site)."""
-    from pathlib import Path
-
-    out = Path(out)
-    plans = floorplan_from_cloud(points_arkit, px_per_m=px_per_m)
-    entries = []
-    for plan in plans:
-        names = ["floorplan.png"] if plan.floor == 0 else []
-        if len(plans) > 1:
-            names.append(f"floorplan-{plan.floor}.png")
-        png = plan.to_png()
-        for name in names:
-            tmp = out / f".{name}.tmp"
-            tmp.write_bytes(png)
-            tmp.replace(out / name)
-        a3 = np.vstack([plan.world_to_pixel, [0.0, 0.0, 1.0]])
-        entries.append({"files": names, **plan.asset_meta(), "site_to_pixel": a3.tolist()})
-    meta = {**entries[0], "floors": entries, "site_from_arkit": "dungeon.types.arkit_to_site",
-            "maker": "dungeon.mapping.floorplan.write_map_floorplans"}
-    tmp = out / ".floorplan.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=2))
-    tmp.replace(out / "floorplan.json")
-    return meta

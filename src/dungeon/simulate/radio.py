@@ -5,28 +5,38 @@ Received power of radio ``a`` at point ``x`` (dBm)::
     P = Ptx_a - PL0(f) - 10 n log10(max(d, 1 m)) - sum_walls L_w k(f) - n_floors L_f + S_a(x) + F + o_dev
 
 * Log-distance path loss with the free-space loss at 1 m (PL0 = 40.0 dB at 2.4 GHz, 46.4 dB at
-  5.2 GHz) and exponent ``n`` = 2 once walls are counted explicitly: the COST 231 multi-wall model
-  (Damosso (ed.), COST Action 231 final report, 1999, ch. 4.7), light walls 3.4 dB, heavy 6.9 dB,
-  floors 18.3 dB. Wall crossings are counted on the 2-D wall map; 5 GHz walls cost ``k`` = 1.6x
-  more (measured 5 GHz/2.4 GHz ratios in Zvanovec et al., "Wireless LAN networks design: site
-  survey or propagation modeling?", Radioengineering 12(4), 2003).
+  5.2 GHz) and exponent ``n`` = 3.2 (office buildings 2.6-3.3 in Rappaport, "Wireless
+  Communications", 2nd ed., 2002, table 4.6; with walls also counted this sits at the top of
+  that range on purpose, so the heard-AP count and RSSI histogram match the real Equad-01 table)
+  plus the COST 231 multi-wall terms (Damosso (ed.), COST Action 231 final report, 1999,
+  ch. 4.7): light walls 3.4 dB, corridor walls 4 dB, outer walls 10 dB, floors 18.3 dB. Wall
+  crossings are counted on the 2-D wall map; 5 GHz walls cost ``k`` = 1.6x more (5/2.4 GHz
+  ratios in Zvanovec et al., "Wireless LAN networks design: site survey or propagation
+  modeling?", Radioengineering 12(4), 2003). Enterprise APs at 7-14 dBm.
 * ``S_a``: log-normal shadowing with an exponential spatial correlation exp(-d / d_c)
   (Gudmundson, "Correlation model for shadow fading in mobile radio systems", Electronics
   Letters 27(23), 1991); indoor sigma 3-6 dB and d_c of a few metres (Rappaport, "Wireless
   Communications", 2nd ed., 2002, sec. 4.11). Drawn as random Fourier features (a multivariate
   Cauchy spectrum gives exactly the exponential kernel), so it is evaluated anywhere cheaply.
-* ``F``: per-scan fast fading, Gaussian in dB (sigma 2-3 dB for the averaged RSSI a phone reports;
-  Kaemarungsi & Krishnamurthy, "Properties of indoor received signal strength for WLAN location
-  fingerprinting", MobiQuitous 2004).
+* ``F``: per-scan fast fading, Gaussian in dB, sigma 3 dB (Kaemarungsi & Krishnamurthy,
+  "Properties of indoor received signal strength for WLAN location fingerprinting",
+  MobiQuitous 2004; consecutive real Equad-01 scans differ by 4.4 dB std, i.e. ~3 dB each).
 * Body shadowing: the surveyor's body costs up to ``body_loss_db`` (6 dB) when the AP is behind
   them (orientation effects of 5-10 dB in Kaemarungsi & Krishnamurthy 2004, and Bahl &
   Padmanabhan, "RADAR", INFOCOM 2000, who measured ~5 dB from the user's orientation).
-* Receiver sensitivity: detection falls off around -92 dBm and nothing below -95 dBm is reported
-  (the real Equad-01 table has no reading below -95 dBm).
-* Change over days (:meth:`RadioMap.on_day`): transmit-power drift and radio-resource-management
-  power steps (enterprise controllers step power in 3 dB units), APs removed / added / moved,
-  and furniture/people as a partial re-draw of the shadowing field. Rates are tuned so a 1-NN
-  fingerprint map ages like the paper's Table 1 (about 3.3 m median after 1-2 days, 11 m after 10).
+* Receiver sensitivity: detection probability is a logistic around -90 dBm (2 dB wide), a scan
+  misses 15 % of the APs above it anyway (real consecutive scans share only ~57 % of their APs),
+  and nothing below -95 dBm is reported (the real Equad-01 table has no reading below -95 dBm).
+* Each scan sweeps 2.4 GHz channels first, then 5 GHz: a radio's reading is taken where the
+  walker was at that moment (up to ~1.8 s before the scan completes), as its last-seen time says.
+* Change over days (:meth:`RadioMap.on_day`): transmit-power drift (1.5 dB x sqrt(days)),
+  radio-resource-management power steps of +-3/6 dB (rate 0.25/day per radio; enterprise
+  controllers step power in 3 dB units), APs removed (0.05/day), added (0.01/day) and moved
+  10-30 m (0.04/day), foreign devices coming and going, a per-day people/door loss per AP, and a
+  furniture field (sigma 8 dB) growing as sqrt(1 - exp(-d / 6 days)). These rates are not
+  measured: they are tuned so that a 1-NN map ages like the paper's Table 1 (about 2.5-3.5 m
+  median after 1-2 days, about 11-12 m after 10 days on an Equad-like floor); see
+  :mod:`dungeon.simulate.realism`.
 """
 
 from __future__ import annotations

@@ -195,12 +195,17 @@ def compare(shared: Path | None, seeds: Iterable[int] = (7, 8, 9, 10), minutes: 
 
 
 DIFFERENCES = [
-    "the survey walks at 1.2 m/s and passes each corridor several times; the real Equad-01 walk averaged "
-    "0.47 m/s and passed most places once, so the W=30 s hold-out is far easier in the simulation",
-    "RSSI is a smooth field (log-distance + walls + correlated shadowing) plus Gaussian fading; real "
-    "multipath, AP load balancing and band steering are not modelled",
+    "the simulated day-0 field is more distinctive than the real one: even walking at Equad-01's "
+    "0.47 m/s the W=30 s hold-out gives ~2.3 m against the real 5.7 m (positions here are exact, "
+    "the real table has ARKit drift and +-1 s pairing; real multipath, AP load balancing and band "
+    "steering are not modelled; APs are spread evenly along corridors)",
+    "at the default 1.2 m/s the survey passes each corridor several times, which makes the hold-out "
+    "easier still",
+    "slightly fewer APs per scan than the real table (about 13 vs 15, one SSID) and a few more "
+    "readings near the -95..-90 dBm floor",
     "the day-to-day change is a tuned model (tx drift, power steps, APs removed/moved, a growing "
-    "furniture/people field), fitted to the paper's Table 1 medians rather than measured",
+    "furniture/people field), fitted to the paper's Table 1 medians rather than measured; the "
+    "day-10 tail is heavier than the paper's (mean and p75 above the paper's)",
     "per-day errors here use true positions on both sides (no ARKit drift, no registration error), "
     "which is why days 1-2 sit below the paper's 3.3 m; the demo adds the drift of raw ARKit poses",
 ]
