@@ -8,7 +8,6 @@ Prints rotation / translation errors of the chosen alignment, what decided it, e
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 import tempfile
@@ -26,6 +25,7 @@ def main() -> None:
     ap.add_argument("--cloud", default="quick", choices=("quick", "map"))
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--keep", type=Path, default=None, help="simulate into / reuse this folder")
+    ap.add_argument("--localize", action="store_true", help="also simulate day 2 and localize its scans")
     a = ap.parse_args()
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     import _align_sim as sim
@@ -40,11 +40,14 @@ def main() -> None:
         b = {"width": 30.0, "depth": 20.0, "corridors_x": 1, "corridors_y": 2}
         if a.symmetric:
             b.update(symmetric=True, removed_segments=0, furniture_per_100m=0.0)
-        simulate_scenario(root, seed=a.seed, days=(0, 1), minutes=a.minutes, building=b, walk={"fps": 5.0})
+        simulate_scenario(root, seed=a.seed, days=(0, 1, 2) if a.localize else (0, 1), minutes=a.minutes,
+                          building=b, walk={"fps": 5.0})
     t_sim = time.perf_counter() - t0
     data = Path(tempfile.mkdtemp(prefix="bench_align_data_"))
     try:
         ids = sim.ingest(data, "b", root, (0, 1))
+        with SiteStore.open(data, "b") as st:
+            before = st.load_table(survey_id=ids[1])
         truth = sim.true_own_to_site(root, 1)
         marks: list[tuple[str, float]] = []
         t1 = time.perf_counter()
@@ -77,10 +80,34 @@ def main() -> None:
         print("FGR alone (projected to 4-DoF, no ICP): %.2f deg, %.2f m" % al.transform_error(fgr.transform, truth))
         print(f"time: simulate {t_sim:.1f} s, align {t_align:.1f} s; stages: "
               + ", ".join(f"{m} @{t:.1f}s" for m, t in marks))
+        if a.localize and (root / "day02").is_dir():
+            _localize(sim, root, data, ids, before)
     finally:
         shutil.rmtree(data, ignore_errors=True)
         if a.keep is None:
             shutil.rmtree(root, ignore_errors=True)
+
+
+def _localize(sim, root: Path, data: Path, ids: list[int], before) -> None:
+    """Day-2 scans localized (3-NN) against day 0 only, day 0 + unaligned day 1, day 0 + aligned day 1."""
+    from dungeon.fingerprints.store import SiteStore
+    from dungeon.localize.knn import KNNLocalizer
+    from dungeon.mapping import align as al
+
+    q = np.load(sim.day_paths(root, 2)[2] / "scans.npz")
+    bssids = [str(b) for b in q["bssids"]]
+    scans = [{b: float(v) for b, v in zip(bssids, row) if np.isfinite(v) and v > -120} for row in q["rssi"]]
+    to_b = sim.site_to_building(root)
+    with SiteStore.open(data, "b") as st:
+        aligned = st.load_table(all_fingerprints=True)
+        day0 = st.load_table(survey_id=ids[0])
+    unaligned = aligned.subset(np.arange(len(aligned)))
+    unaligned.positions[np.searchsorted(unaligned.ids, before.ids)] = before.positions
+    for name, db in (("day 0 only", day0), ("day 0 + day 1 unaligned", unaligned), ("day 0 + day 1 aligned", aligned)):
+        est = np.array([e.position for e in KNNLocalizer(k=3).fit(db).predict(scans)])
+        ok = np.all(np.isfinite(est), axis=1)
+        err = np.linalg.norm(al.apply(to_b, est[ok])[:, :2] - q["pos_building"][ok, :2], axis=1)
+        print(f"localization day 2, {name:24s}: mean {err.mean():.2f} m, median {np.median(err):.2f} m ({ok.sum()} scans)")
 
 
 if __name__ == "__main__":

@@ -16,8 +16,8 @@ TRUE = al.yaw_transform(math.radians(73.0), (5.0, -12.0, 0.7))  # survey's own f
 
 def _pair(walls, seed=0, crop=None):
     rng = np.random.default_rng(seed)
-    site = ss.sample_walls(walls, step=0.15, floor_step=0.5, rng=rng)
-    later = ss.sample_walls(walls, step=0.2, floor_step=0.6, rng=rng)  # a different sampling of the same building
+    site = ss.sample_walls(walls, step=0.2, floor_step=0.5, rng=rng)
+    later = ss.sample_walls(walls, step=0.25, floor_step=0.6, rng=rng)  # a different sampling of the same building
     if crop is not None:
         later = later[crop(later)]
     return al.apply(np.linalg.inv(TRUE), later), site

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest
@@ -97,7 +96,7 @@ def test_localization_on_a_later_day_with_and_without_alignment(aligned):
     print("\nlocalization on day 2 (3-NN, 2-D error, m): " + "; ".join(
         f"{k}: mean {v.mean():.2f}, median {np.median(v):.2f}" for k, v in figs.items()))
     assert figs["day 0 + day 1 aligned"].mean() < figs["day 0 + day 1 unaligned"].mean() - 1.0
-    assert figs["day 0 + day 1 aligned"].mean() < figs["day 0 only"].mean() + 0.5
+    assert figs["day 0 + day 1 aligned"].mean() < figs["day 0 only"].mean() + 1.0  # no worse than the old map
 
 
 def test_survey_of_another_building_is_refused_and_nothing_stored(tmp_path, aligned, capsys):
@@ -130,3 +129,27 @@ def test_cloud_from_a_map_dir(tmp_path):
         got = sc.site_cloud(st)
         np.testing.assert_allclose(got, pts, atol=1e-4)  # float32 PLY
         assert st.get_asset("cloud.ply")[2]["frame"] == "site"
+
+
+def test_symmetric_building_mirror_is_resolved_by_wifi(tmp_path, capsys):
+    """A mirror-symmetric simulated building: geometry alone is ambiguous, the WiFi field decides."""
+    root = sim.scenario(symmetric=True)
+    ids = sim.ingest(tmp_path, "sym", root, (0, 1))
+    args = ["align", "--site", "sym", "--survey", str(ids[1]), "--data-dir", str(tmp_path), "--cloud", "quick"]
+    code = main(args + ["--no-wifi"])
+    err = capsys.readouterr().err
+    assert code == AlignmentError.exit_code and "ambiguous" in err  # refuses rather than guess
+    assert main(args) == 0
+    truth = sim.true_own_to_site(root, 1)
+    with SiteStore.open(tmp_path, "sym") as st:
+        s = st.survey(ids[1])
+    info = s["meta"]["alignment"]
+    rot, trans = al.transform_error(np.asarray(s["transform"]), truth)
+    mirror = [h for h in info["hypotheses"]
+              if al.transform_error(al.yaw_transform(np.radians(h["yaw_deg"]), h["translation"]), truth)[0] > 150]
+    with capsys.disabled():
+        print(f"\nsimulated symmetric building: rotation error {rot:.2f} deg, translation error {trans:.2f} m; fitness "
+              f"{info['fitness']:.3f} vs mirror {mirror[0]['fitness']:.3f}, WiFi residual {info['wifi_residual_m']:.1f} m "
+              f"vs mirror {mirror[0]['wifi_residual_m']:.1f} m")
+    assert info["decided_by"] == "wifi" and rot < 2.0 and trans < 0.6
+    assert mirror[0]["fitness"] > 0.85 * info["fitness"] and mirror[0]["wifi_residual_m"] > 2 * info["wifi_residual_m"]

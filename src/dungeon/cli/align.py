@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
@@ -37,7 +37,6 @@ def register(app: typer.Typer) -> None:
         """Register a later survey's cloud onto the site's and express its fingerprints in the site frame."""
         from dungeon.fingerprints.store import SiteStore
         from dungeon.mapping.align import AlignParams, align_survey
-
         from dungeon.mapping.siteclouds import BUILDERS
 
         if builder not in BUILDERS:
@@ -52,7 +51,7 @@ def register(app: typer.Typer) -> None:
                           TimeElapsedColumn(), console=console, transient=True) as bars:
                 stage = bars.add_task("aligning", total=None)
 
-                def map_progress(what: str, total: int):
+                def map_progress(what: str, total: int) -> Callable[[int], None]:
                     task = bars.add_task(f"  map: {what}", total=total)
                     return lambda n=1: bars.advance(task, n)
 

@@ -106,7 +106,7 @@ def evaluate(
     m["headline"] = "3d" if paper else "2d"
     if report is not None:
         write_report(report, [m], {m["config"]: ev.errors_3d if paper else ev.errors_2d},
-                     ev.truth_times if hasattr(ev, "truth_times") else ev.times,
+                     ev.times,
                      title=f"{Path(test).name} against {m['train']}", extra={"params": m["params"]})
         m["report"] = str(report)
     if as_json:

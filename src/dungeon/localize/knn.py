@@ -540,19 +540,14 @@ def _topk(D: np.ndarray, k: int) -> np.ndarray:
         return np.argmin(D, axis=1)[:, None]
     if k >= N:
         return np.argsort(D, axis=1, kind="stable")[:, :k]
-    part = np.sort(np.argpartition(D, k - 1, axis=1)[:, :k], axis=1)
-    vals = np.take_along_axis(D, part, axis=1)
-    out = np.take_along_axis(part, np.argsort(vals, axis=1, kind="stable"), axis=1)
-    kth = vals.max(axis=1)
-    ties = np.flatnonzero((D <= kth[:, None]).sum(axis=1) > k)
-    if len(ties):  # the k-th value is shared with rows outside the partition: take the first rows
-        Dt = D[ties]
-        rr, cc = np.nonzero(Dt <= kth[ties, None])
-        order = np.lexsort((cc, Dt[rr, cc], rr))
-        rr, cc = rr[order], cc[order]
-        rank = np.arange(len(rr)) - np.searchsorted(rr, np.arange(len(ties)))[rr]
-        sel = rank < k
-        out[ties[rr[sel]], rank[sel]] = cc[sel]
+    kth = np.partition(D, k - 1, axis=1)[:, k - 1]
+    rr, cc = np.nonzero(D <= kth[:, None])  # row-major: columns ascending within a row
+    order = np.lexsort((cc, D[rr, cc], rr))  # by row, then distance, then column (ties first)
+    rr, cc = rr[order], cc[order]
+    rank = np.arange(len(rr)) - np.searchsorted(rr, np.arange(n))[rr]
+    sel = rank < k
+    out = np.empty((n, k), dtype=np.int64)
+    out[rr[sel], rank[sel]] = cc[sel]
     return out
 
 
@@ -613,11 +608,13 @@ def paper_localizer(**overrides: Any) -> KNNLocalizer:
 
 
 def best_localizer(**overrides: Any) -> KNNLocalizer:
-    """The recommended configuration (better than the paper's 1-NN on all four protocols).
+    """The recommended configuration: better than the paper's 1-NN on the main split of all four
+    benchmark protocols (``dungeon benchmark``).
 
     Exponential signal representation (alpha = 30 dB), 5 neighbours weighted by inverse signal
     distance, missing = -100 dBm, database rows that heard nothing dropped, position averaged over
-    the neighbours on the voted building and floor.
+    the neighbours on the voted building and floor. Chosen from a grid of about 20 settings
+    evaluated on those same protocols (so its margin is optimistic by the selection).
     """
     params: dict[str, Any] = dict(k=5, p=2.0, weights="distance", fill=-100.0, transform="exponential",
                                   alpha=30.0, drop_empty_rows=True, restrict_to_vote=True)
