@@ -1,0 +1,114 @@
+"""Docs can't drift: every `dungeon` command is in README.md, every option has help, CI runs `make test`."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from typing import Any
+
+import pytest
+import typer.main
+
+from dungeon.cli import app
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+
+
+def _is_group(cmd: Any) -> bool:
+    """A command group (duck-typed: Typer may ship its own copy of Click)."""
+    return isinstance(getattr(cmd, "commands", None), dict)
+
+
+def _is_option(param: Any) -> bool:
+    return getattr(param, "param_type_name", "") == "option"
+
+
+def _walk(group: Any, prefix: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], Any]]:
+    """Every (path, command) under ``group``, sub-groups included (the group itself too)."""
+    found = []
+    for name, cmd in sorted(group.commands.items()):
+        path = prefix + (name,)
+        found.append((path, cmd))
+        if _is_group(cmd):
+            found.extend(_walk(cmd, path))
+    return found
+
+
+COMMANDS = _walk(typer.main.get_command(app))
+LEAVES = [pytest.param(p, c, id=" ".join(p)) for p, c in COMMANDS if not _is_group(c)]
+
+
+def _readme() -> str:
+    return README.read_text(encoding="utf-8")
+
+
+def _first_section(text: str) -> tuple[str, str]:
+    """(title, body) of the first `## ` section."""
+    m = re.search(r"^## (.+)$", text, re.M)
+    assert m, "README.md has no '## ' section"
+    rest = text[m.end():]
+    n = re.search(r"^## ", rest, re.M)
+    return m.group(1).strip(), rest[: n.start()] if n else rest
+
+
+def test_the_walk_sees_every_command():
+    names = {" ".join(p) for p, _ in COMMANDS}
+    # a few commands every layer relies on, and the sub-group's own commands
+    assert {"ingest", "import", "serve", "token", "token create", "token list", "token revoke"} <= names
+    assert len(names) >= 19
+
+
+@pytest.mark.parametrize("path", [p for p, _ in COMMANDS], ids=lambda p: " ".join(p))
+def test_every_command_is_in_the_readme(path):
+    """`dungeon <name>` (with sub-commands: `dungeon token create`) appears in README.md."""
+    text = _readme()
+    pattern = r"\bdungeon " + r"\s+".join(re.escape(p) for p in path) + r"\b"
+    assert re.search(pattern, text), f"README.md never mentions `dungeon {' '.join(path)}`: document it"
+
+
+@pytest.mark.parametrize("path,cmd", LEAVES)
+def test_every_command_has_a_description_and_an_example(path, cmd):
+    """A one-line help, and a README line that runs it with an argument or option (a real example)."""
+    assert (cmd.help or "").strip(), f"`dungeon {' '.join(path)}` has no help text (docstring)"
+    head = r"dungeon " + r"\s+".join(re.escape(p) for p in path)
+    example = re.compile(head + r"(?![\w-])(?=[ \t]+[^\s|`])")  # followed by an argument/option, not a table cell
+    lines = [ln for ln in _readme().splitlines() if example.search(ln)]
+    assert lines, f"README.md has no example line of `dungeon {' '.join(path)} ...`"
+
+
+@pytest.mark.parametrize("path,cmd", LEAVES)
+def test_every_option_has_help_and_is_known_to_the_readme(path, cmd):
+    """Each option has help text (shown by --help); the required ones are named in README.md."""
+    text = _readme()
+    for param in cmd.params:
+        if not _is_option(param) or param.name == "help":
+            continue
+        flags = ", ".join(param.opts + param.secondary_opts)
+        assert (param.help or "").strip(), f"`dungeon {' '.join(path)}` option {flags} has no help text"
+    # options a user must pass (required) are named in the README
+    for param in cmd.params:
+        if _is_option(param) and param.required:
+            assert any(o in text for o in param.opts), \
+                f"required option {param.opts} of `dungeon {' '.join(path)}` is not in README.md"
+
+
+def test_readme_documents_the_shared_options():
+    text = _readme()
+    for word in ("--data-dir", "DUNGEON_DATA_DIR", "--json", "/map/", "/api/v1", "z up", "--paper"):
+        assert word in text, f"README.md does not mention {word}"
+
+
+def test_readme_starts_with_the_two_commands():
+    title, body = _first_section(_readme())
+    assert title == "Two commands on a fresh machine"
+    assert "make demo" in body and "make test" in body
+
+
+def test_ci_runs_make_test():
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    lines = [ln.split("#", 1)[0].strip() for ln in ci.splitlines()]
+    assert "make test" in lines, ".ci/run must call `make test`"
+    make = (ROOT / "Makefile").read_text(encoding="utf-8")
+    assert re.search(r"^test:", make, re.M), "Makefile has no `test` target"
