@@ -1,6 +1,7 @@
 """Time and peak memory of `dungeon map` on a simulated survey (default: 30 minutes, 100 m x 120 m floor).
 
     .venv/bin/python benchmarks/bench_mapping.py --minutes 30 --workers 2
+    .venv/bin/python benchmarks/bench_mapping.py --minutes 10 --width 40 --depth 30 --corridors 2 --fps 4 --seed 3
 
 Prints the simulation time (not part of mapping), each mapping stage's time, peak resident memory
 of the main process and of the worker processes, the trajectory error before and after, and the
@@ -40,6 +41,10 @@ def main() -> int:
     ap.add_argument("--width", type=float, default=100.0)
     ap.add_argument("--depth", type=float, default=120.0)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--drift", choices=("default", "harsh"), default="default",
+                    help="ARKit-like drift: the simulator's default (mild) or harsh (yaw 5 deg/min, scale 3 %%, "
+                         "lateral 0.02), as in tests/_mapping_sim.py")
+    ap.add_argument("--corridors", type=int, default=None, help="corridors each way (simulator default if unset)")
     ap.add_argument("--keep", type=Path, default=None, help="keep the simulated survey and map here")
     args = ap.parse_args()
 
@@ -50,8 +55,13 @@ def main() -> int:
     try:
         t = time.perf_counter()
         if not (root / "day00").is_dir():
-            simulate_scenario(root, seed=args.seed, days=(0,), minutes=args.minutes,
-                              building={"width": args.width, "depth": args.depth}, walk={"fps": args.fps})
+            walk = {"fps": args.fps}
+            if args.drift == "harsh":
+                walk.update(yaw_drift_deg_per_min=5.0, lateral_drift=0.02, scale_error=0.03)
+            building = {"width": args.width, "depth": args.depth}
+            if args.corridors:
+                building.update(corridors_x=args.corridors, corridors_y=args.corridors)
+            simulate_scenario(root, seed=args.seed, days=(0,), minutes=args.minutes, building=building, walk=walk)
         sim_s = time.perf_counter() - t
         day = root / "day00"
         rec = next(p for p in day.iterdir() if p.is_dir() and p.name != "truth")
@@ -81,7 +91,11 @@ def main() -> int:
             print(f"  {k[:-2]:<14} {v:8.1f} s  {100 * v / max(res.timings['total_s'], 1e-9):5.1f} %")
     s = res.stats
     print(f"fragments {s['fragments']}, frames used {s['frames_used']}, loop candidates {s['loop_candidates']}, "
-          f"verified {s['loops_accepted']}, kept {s['loop_edges_kept']}, cloud {s['cloud_points']} points")
+          f"verified by registration {s['loop_edges']}, within the drift prior {s.get('loops_after_prior', '?')}, "
+          f"mutually consistent {s.get('loops_consistent', '?')}, kept {s['loop_edges_kept']} "
+          f"({s.get('solves', '?')} pose-graph solves), cloud {s['cloud_points']} points")
+    if s.get("kept_reported"):
+        print("the reported poses already satisfy the kept loops within their noise: trajectory left as reported")
     print(f"peak RSS: main {rss_main:.0f} MB (before mapping {rss0:.0f} MB), largest worker {rss_child:.0f} MB")
     print(f"trajectory error (RMSE after rigid alignment): raw {before:.3f} m -> corrected {after:.3f} m "
           f"(ratio {after / before:.2f})")

@@ -6,17 +6,24 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from dungeon.cli import main
 
+#: the alignment tests' small building (30 m x 20 m)
+SMALL = {"width": 30.0, "depth": 20.0, "corridors_x": 1, "corridors_y": 2}
 
-def test_demo_runs_every_available_stage(tmp_path: Path):
-    from dungeon.simulate.demo import run_demo
 
-    res = run_demo(tmp_path / "w", seed=5, days=(0, 1, 10), minutes=1.0, test_minutes=0.75, fps=4.0, building={})
+def test_demo_wifi_only_path(tmp_path: Path):
+    from dungeon.simulate.demo import REF_TRUTH, run_demo
+
+    res = run_demo(tmp_path / "w", seed=5, days=(0, 1, 10), minutes=1.0, test_minutes=0.75, fps=4.0, building={},
+                   lidar=False)
     status = {s["stage"]: s["status"] for s in res["stages"]}
-    assert status["simulate"] == "ok" and status["ingest day 0"] == "ok"
+    assert status["simulate"] == "ok" and status["ingest day 0"] == "ok" and res["ok"]
+    assert status["map day 0 (LiDAR)"] == "skipped" and not any(k.startswith("align") for k in status)
     assert status["localize day 1"] == "ok" and status["localize day 10"] == "ok"
+    assert res["reference"][1] == REF_TRUTH and not res["alignment"]
     t1 = res["table1"]
     for day in (1, 10):
         s = t1[day]["paper 1-NN"]
@@ -26,6 +33,62 @@ def test_demo_runs_every_available_stage(tmp_path: Path):
     # a WiFi fingerprint map works at all: far better than the floor's size on day 1
     assert t1[1]["paper 1-NN"]["median_3d"] < 10.0
     assert Path(res["report"]).is_dir() and any(Path(res["report"]).iterdir())
+
+
+@pytest.mark.slow
+def test_demo_maps_and_aligns(tmp_path: Path):
+    """LiDAR on: day 0 mapped and ingested with the corrected trajectory, day 1 aligned and scored."""
+    from dungeon.fingerprints.store import SiteStore
+    from dungeon.simulate.demo import REF_ALIGNED, SITE, run_demo
+
+    res = run_demo(tmp_path / "w", seed=3, days=(0, 1), minutes=1.5, test_minutes=1.5, fps=4.0, building=SMALL)
+    status = {s["stage"]: s["status"] for s in res["stages"]}
+    assert all(v == "ok" for v in status.values()), res["stages"]
+    assert res["ok"]
+    m = res["mapping"][0]
+    assert 0 <= m["ate_corrected_m"] < 1.0 and 0 <= m["ate_raw_m"] < 1.0 and m["fragments"] >= 5
+    assert Path(m["map_dir"], "cloud.ply").is_file() and Path(m["map_dir"], "trajectory.jsonl").is_file()
+    # the day-0 fingerprints sit where the simulator generated their RSSI, within the pairing error
+    assert m["fingerprint_error_corrected_m"] < 2.5
+    a = res["alignment"][1]
+    assert a["rotation_error_deg"] < 3.0 and a["translation_error_m"] < 1.0, a
+    assert a["fingerprint_error_m"] < 3.0
+    t1 = res["table1"][1]
+    assert res["reference"][1] == REF_ALIGNED
+    for name in ("paper 1-NN", "best", "paper 1-NN vs true pos.", "best vs true pos."):
+        s = t1[name]
+        assert s["n"] > 20 and s["min_3d"] <= s["median_3d"] <= s["max_3d"]
+        assert s["median_3d"] < 10.0  # a WiFi map works: far below the floor's 30 m size
+    with SiteStore.open(Path(res["data_dir"]), SITE, readonly=True) as store:
+        surveys = {s["id"]: s for s in store.surveys()}
+        s0 = surveys[min(surveys)]
+        assert s0["meta"]["positions"].startswith("drift-corrected") and s0["meta"]["map_dir"] == m["map_dir"]
+        s1 = surveys[max(surveys)]
+        assert s1["frame"] == "site" and s1["meta"]["alignment"]["fitness"] == pytest.approx(a["fitness"])
+        assert len(store.members()) == s0["fingerprints"]  # day 1 aligned but not merged: Table 1 is vs day 0
+        png, _, meta = store.get_asset("floorplan.png")
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and meta
+    rep = Path(res["report"])
+    for f in ("table.md", "table.json", "cdf.png", "floorplan.png"):
+        assert (rep / f).is_file(), f
+    tj = json.loads((rep / "table.json").read_text())
+    assert {r["config"] for r in tj["rows"]} >= {"day 1 paper 1-NN", "day 1 best vs true pos."}
+    assert tj["alignment"]["1"]["rotation_error_deg"] == pytest.approx(a["rotation_error_deg"])
+
+
+def test_demo_falls_back_when_mapping_fails(tmp_path: Path):
+    """A refused map config: the map stage fails with its reason, day 0 keeps the raw poses, the demo succeeds."""
+    from dungeon.fingerprints.store import SiteStore
+    from dungeon.mapping.pipeline import MapConfig, with_overrides
+    from dungeon.simulate.demo import SITE, run_demo
+
+    bad = with_overrides(MapConfig(), window_s=5.0, step_s=10.0)
+    res = run_demo(tmp_path / "w", seed=4, days=(0,), minutes=0.75, fps=3.0, building=SMALL, map_config=bad)
+    st = {s["stage"]: s for s in res["stages"]}
+    assert st["map day 0 (LiDAR)"]["status"] == "failed" and "step" in st["map day 0 (LiDAR)"]["detail"]
+    assert st["ingest day 0"]["status"] == "ok" and res["ok"] and not res["mapping"]
+    with SiteStore.open(Path(res["data_dir"]), SITE, readonly=True) as store:
+        assert store.surveys()[0]["meta"]["positions"].startswith("raw ARKit")
 
 
 def test_truth_in_site_matches_the_ingested_frame(tmp_path: Path):
@@ -58,3 +121,20 @@ def test_simulate_cli_bad_days_is_one_line(tmp_path: Path, capsys):
     assert rc != 0
     err = capsys.readouterr().err
     assert "--days" in err and "Traceback" not in err
+
+
+def test_demo_cli_json_no_lidar(tmp_path: Path, capsys):
+    rc = main(["demo", "--out", str(tmp_path / "w"), "--seed", "2", "--days", "0,1", "--minutes", "0.5",
+               "--test-minutes", "0.5", "--fps", "2", "--no-lidar", "--json"])
+    o = capsys.readouterr()
+    assert rc == 0, o.err
+    d = json.loads(o.out)
+    assert d["ok"] and d["table1"]["1"]["paper 1-NN"]["n"] > 5
+    assert {s["stage"]: s["status"] for s in d["stages"]}["map day 0 (LiDAR)"] == "skipped"
+
+
+def test_demo_cli_bad_cloud_is_one_line(tmp_path: Path, capsys):
+    rc = main(["demo", "--out", str(tmp_path / "w"), "--cloud", "fancy"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "--cloud" in err and "Traceback" not in err
+    assert not (tmp_path / "w").exists()  # refused before any work

@@ -68,14 +68,24 @@ def test_every_command_is_in_the_readme(path):
     assert re.search(pattern, text), f"README.md never mentions `dungeon {' '.join(path)}`: document it"
 
 
+def _code_lines(text: str) -> list[str]:
+    """The lines inside the README's fenced code blocks."""
+    lines, inside = [], False
+    for ln in text.splitlines():
+        if ln.lstrip().startswith("```"):
+            inside = not inside
+        elif inside:
+            lines.append(ln.strip())
+    return lines
+
+
 @pytest.mark.parametrize("path,cmd", LEAVES)
 def test_every_command_has_a_description_and_an_example(path, cmd):
-    """A one-line help, and a README line that runs it with an argument or option (a real example)."""
+    """A one-line help, and a code-block line of the README that runs it (a real example)."""
     assert (cmd.help or "").strip(), f"`dungeon {' '.join(path)}` has no help text (docstring)"
-    head = r"dungeon " + r"\s+".join(re.escape(p) for p in path)
-    example = re.compile(head + r"(?![\w-])(?=[ \t]+[^\s|`])")  # followed by an argument/option, not a table cell
-    lines = [ln for ln in _readme().splitlines() if example.search(ln)]
-    assert lines, f"README.md has no example line of `dungeon {' '.join(path)} ...`"
+    example = re.compile(r"^(\.venv/bin/)?dungeon " + r"\s+".join(re.escape(p) for p in path) + r"(\s|$)")
+    assert any(example.match(ln) for ln in _code_lines(_readme())), \
+        f"README.md has no example of `dungeon {' '.join(path)}` in a code block"
 
 
 @pytest.mark.parametrize("path,cmd", LEAVES)
@@ -112,3 +122,40 @@ def test_ci_runs_make_test():
     assert "make test" in lines, ".ci/run must call `make test`"
     make = (ROOT / "Makefile").read_text(encoding="utf-8")
     assert re.search(r"^test:", make, re.M), "Makefile has no `test` target"
+
+
+def _examples() -> list[str]:
+    """README code-block command lines starting with `dungeon` (continuations joined, comments cut)."""
+    joined, buf = [], ""
+    for ln in _code_lines(_readme()):
+        buf = f"{buf} {ln[:-1]}" if ln.endswith("\\") else f"{buf} {ln}"
+        if not ln.endswith("\\"):
+            joined.append(buf.strip())
+            buf = ""
+    out = []
+    for ln in joined:
+        ln = re.sub(r"^\.venv/bin/", "", ln)
+        if ln.startswith("dungeon "):
+            out.append(re.split(r"\s+#\s", ln, maxsplit=1)[0])
+    return out
+
+
+def test_readme_examples_use_real_commands_and_options():
+    """Every `dungeon ...` example names an existing command and only options that command has."""
+    by_path = {p: c for p, c in COMMANDS}
+    examples = _examples()
+    assert len(examples) >= 40
+    for ex in examples:
+        words = ex.split()[1:]
+        path: tuple[str, ...] = ()
+        while words and path + (words[0],) in by_path:
+            path += (words.pop(0),)
+        assert path, f"README example {ex!r}: no such command"
+        cmd = by_path[path]
+        if _is_group(cmd):
+            assert words and words[0] in ("--help",), f"README example {ex!r}: a group without a sub-command"
+            continue
+        known = {o for prm in cmd.params if _is_option(prm) for o in prm.opts + prm.secondary_opts}
+        known.add("--help")
+        used = set(re.findall(r"(?<![\w/.-])(--?[A-Za-z][\w-]*)", " ".join(words)))
+        assert used <= known, f"README example {ex!r} uses unknown option(s) {sorted(used - known)}"

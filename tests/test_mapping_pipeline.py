@@ -68,3 +68,21 @@ def test_map_rejects_bad_window(tmp_path, capsys):
     code = main(["map", str(tmp_path), "--out", str(tmp_path / "m"), "--window", "5", "--step", "10"])
     assert code == 2
     assert "window" in capsys.readouterr().err
+
+
+MILD = (("fps", 4.0),)  # the simulator's default (mild) ARKit drift
+
+
+@pytest.mark.slow
+def test_mild_drift_is_not_made_worse(tmp_path):
+    from dungeon.mapping.pipeline import MapConfig, map_recording, with_overrides
+
+    day = simulated_day(3.0, MILD, 3)
+    res = map_recording(recording_dir(day), tmp_path / "map", with_overrides(MapConfig(), workers=1))
+    _, truth = truth_positions(day)
+    before, after = ate(res.raw.positions, truth), ate(res.trajectory.positions, truth)
+    print(f"mild drift: ATE raw {before:.3f} m -> corrected {after:.3f} m ({res.stats['loop_edges_kept']} loops kept)")
+    # an aliased loop closure must not bend a good trajectory: never clearly worse than raw
+    assert after <= before + 0.02
+    rejected = [lp for lp in res.loops if not lp.accepted]
+    assert all(lp.reason for lp in rejected)

@@ -87,3 +87,97 @@ def test_bad_traces(tmp_path):
     e2.write_text("")
     with pytest.raises(InputError, match="empty"):
         get_reader("ms-trace").read(e2)
+
+
+def _rows_as_tuples(scans):
+    return [(s.time, s.device, [(r.bssid, r.rssi, r.ssid, r.freq, r.last_seen) for r in s.readings]) for s in scans]
+
+
+def test_bulk_parser_matches_row_parser(tmp_path):
+    """Odd but valid rows: tabs in the SSID, no last-seen field, CRLF, upper-case and repeated BSSIDs."""
+    from dungeon.recordings import ms_trace
+
+    rows = [
+        "#\tSiteID:s1\tFloorName:F1", "#\tstartTime:1000", "#\tModel:Pixel",
+        "1000\tTYPE_WAYPOINT\t1.5\t2.5",
+        "1000\tTYPE_ACCELEROMETER\t0.1\t-9.8\t0.25\t3",
+        "1100\tTYPE_WIFI\tnet\tAA:BB:CC:DD:EE:01\t-50\t2412\t1090",
+        "1100\tTYPE_WIFI\ttab\tbed net\taa:bb:cc:dd:ee:02\t-61.5\t5180\t1095",
+        "1100\tTYPE_WIFI\t\taa:bb:cc:dd:ee:03\t-70\t2437",  # no last-seen field
+        "1100\tTYPE_WIFI\tnet\taa:bb:cc:dd:ee:01\t-52\t2412\t1099",  # the same AP twice in a scan
+        "1100\tTYPE_BEACON\tx\ty\tz",
+        "1300\tTYPE_WIFI\tcaf\u00e9\taa:bb:cc:dd:ee:04\t-80\t?\t1200",  # unknown frequency
+        "1300\tTYPE_WIFI\tnet\taa:bb:cc:dd:ee:01\t-55\t2412\t1290",
+        "3000\tTYPE_WAYPOINT\t5.5\t6.5",
+        "#\tendTime:3000",
+    ]
+    text = "\r\n".join(rows) + "\r\n"
+    p = tmp_path / "t.txt"
+    p.write_bytes(text.encode("utf-8"))
+    (tr,) = get_reader("ms-trace").read(p).traces
+    assert tr.header["Model"] == "Pixel" and tr.start_ms == 1000 and tr.end_ms == 3000
+    assert [len(s.readings) for s in tr.scans] == [4, 2]
+    r = tr.scans[0].readings
+    assert (r[0].bssid, r[0].rssi, r[0].freq, r[0].last_seen) == ("aa:bb:cc:dd:ee:01", -50.0, 2412, 1.09)
+    assert (r[1].ssid, r[1].rssi) == ("tab\tbed net", -61.5)
+    assert (r[2].ssid, r[2].last_seen) == ("", None)
+    assert tr.scans[1].readings[0].ssid == "café" and tr.scans[1].readings[0].freq is None
+    assert tr.freqs == {"aa:bb:cc:dd:ee:01": 2412, "aa:bb:cc:dd:ee:02": 5180, "aa:bb:cc:dd:ee:03": 2437}
+    data = p.read_bytes()
+    scans, wp_t, wp_xy, freqs, first_t = ms_trace._parse_rows(p, data.decode(), tr.header)
+    assert _rows_as_tuples(tr.scans) == _rows_as_tuples(scans)
+    assert list(tr.waypoint_times_ms) == wp_t == [1000, 3000] and freqs == tr.freqs
+    # the table: the repeated AP keeps its last reading; freshness uses last seen
+    full = get_reader("ms-trace").read(p).to_fingerprints(fresh_within_s=None)
+    assert full.bssids == [f"aa:bb:cc:dd:ee:0{i}" for i in range(1, 5)]
+    np.testing.assert_array_equal(full.rssi[0], np.array([-52, -61.5, -70, np.nan], dtype=np.float32))
+    np.testing.assert_allclose(full.positions[:, :2], [[1.5 + 4 * 100 / 2000, 2.5 + 4 * 100 / 2000], [1.5 + 4 * 300 / 2000, 2.5 + 4 * 300 / 2000]])
+    assert full.ssids["aa:bb:cc:dd:ee:02"] == "tab\tbed net" and "aa:bb:cc:dd:ee:03" not in full.ssids
+    fresh = get_reader("ms-trace").read(p).to_fingerprints(fresh_within_s=0.006)
+    # scan 1 (t=1.1 s): last seen 1.090 / 1.095 / unknown / 1.099 -> the 1.095, unknown and 1.099 readings stay
+    assert fresh.bssids == ["aa:bb:cc:dd:ee:01", "aa:bb:cc:dd:ee:02", "aa:bb:cc:dd:ee:03"]
+    assert len(fresh) == 1 and fresh.meta["dropped"] == {"outside_waypoints": 0, "no_fresh_reading": 1}
+    # the same table from Scan objects (a trace built by hand)
+    built = ms_trace.MsTrace(tr.name, tr.path, tr.start_ms, tr.end_ms, tr.header, scans=list(tr.scans),
+                             waypoint_times_ms=tr.waypoint_times_ms, waypoints_xy=tr.waypoints_xy)
+    again = ms_trace.MsTraceSet(p, [built]).to_fingerprints(fresh_within_s=None)
+    np.testing.assert_array_equal(again.rssi, full.rssi)
+    assert again.bssids == full.bssids and again.ssids == full.ssids
+    # IMU rows (CRLF: parsed row by row)
+    ts, vals = tr.imu["TYPE_ACCELEROMETER"]
+    assert ts.tolist() == [1000] and vals.tolist() == [[0.1, -9.8, 0.25, 3.0]]
+
+
+def test_imu_bulk_matches_rows(shared_data):
+    from dungeon.recordings import ms_rows, ms_trace
+
+    path = _first_trace(shared_data)
+    fast = ms_rows.fast_imu(gzip.decompress(path.read_bytes()), ms_trace.IMU_TYPES)
+    slow = ms_trace._imu_rows(path)
+    assert fast is not None and list(fast) == list(slow) and len(fast) >= 3
+    for k in slow:
+        np.testing.assert_array_equal(fast[k][0], slow[k][0])
+        np.testing.assert_array_equal(fast[k][1], slow[k][1])
+
+
+def test_parallel_read_matches(shared_data, tmp_path):
+    """workers=2 (forked processes) reads the same traces; a bad file still gets its worded error."""
+    src = sorted((shared_data / "ms_indoor_2020/site1/F2/path_data_files").glob("*.txt.gz"))[:5]
+    floor = tmp_path / "F2" / "path_data_files"
+    floor.mkdir(parents=True)
+    for f in src:
+        (floor / f.name).symlink_to(f)
+    one = get_reader("ms-trace").read(floor.parent)
+    two = get_reader("ms-trace").read(floor.parent, workers=2)
+    from dungeon.recordings.ms_trace import _parse_parallel
+
+    assert all(t is not None for t in _parse_parallel(src, 2))  # the pool parsed them (no fallback)
+    assert [t.name for t in two.traces] == [t.name for t in one.traces]
+    a, b = one.to_fingerprints(), two.to_fingerprints()
+    assert a.bssids == b.bssids and a.ssids == b.ssids and len(a) > 0
+    np.testing.assert_array_equal(a.rssi, b.rssi)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    (floor / "zz.txt").write_text("#\tstartTime:1\n5\tTYPE_WIFI\tnet\tnot-a-bssid\t-50\t2412\t4\n")
+    with pytest.raises(InputError) as e:
+        get_reader("ms-trace").read(floor.parent, workers=2)
+    assert e.value.line == 2 and e.value.field == "bssid"

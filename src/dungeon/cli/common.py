@@ -50,23 +50,9 @@ def print_json(obj: Any) -> None:
 
 
 def _clean(obj: Any) -> Any:
-    import math
+    from dungeon.jsonutil import to_jsonable
 
-    import numpy as np
-
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
+    return to_jsonable(obj)
 
 
 def optional_path(value: Optional[str]) -> Optional[Path]:

@@ -69,6 +69,10 @@ def register(app: typer.Typer) -> None:
         check_depth: bool = typer.Option(True, "--check-depth/--no-check-depth", help="Decode the depth streams once to check them."),
         name: Optional[str] = typer.Option(None, "--name", help="Survey name (default: the recording id)."),
         allow_duplicate: bool = typer.Option(False, "--allow-duplicate", help="Store even if these files were imported before."),
+        map_dir: Optional[Path] = typer.Option(
+            None, "--map", help="`dungeon map` folder of this recording: fingerprints use its drift-corrected trajectory."),
+        trajectory: Optional[Path] = typer.Option(
+            None, "--trajectory", help="A corrected trajectory.jsonl of this recording (epoch ns, ARKit-frame location)."),
         json_out: bool = JsonOpt,
     ) -> None:
         """A WiFi capture + a MultiScan recording -> a survey of fingerprints in a site."""
@@ -77,11 +81,14 @@ def register(app: typer.Typer) -> None:
 
         if window < 0 or max_gap <= 0 or offset_search <= 0:
             raise ConfigError("--window must be >= 0, --max-gap and --offset-search > 0", field="window")
+        if map_dir is not None and trajectory is not None:
+            raise ConfigError("give --map or --trajectory, not both", field="trajectory")
         t0 = time.perf_counter()
         opts = SurveyOptions(clock_offset_s=clock_offset, window_s=window, max_gap_s=max_gap, ssids=ssid or None,
                              offset_search_s=offset_search)
         with _progress() as p:
-            plan = prepare_survey(wifi, multiscan, tz=tz, options=opts, check_depth=check_depth, progress=_Bars(p))
+            plan = prepare_survey(wifi, multiscan, tz=tz, options=opts, check_depth=check_depth, progress=_Bars(p),
+                                  trajectory=map_dir if map_dir is not None else trajectory)
         res = store_survey(plan, data_dir, site, allow_duplicate=allow_duplicate, name=name)
         d = res.as_dict() | {"seconds": time.perf_counter() - t0}
         if json_out:
@@ -99,6 +106,10 @@ def register(app: typer.Typer) -> None:
         t.add_row("pairing error median (m)", _fmt(st["bound_m_median"]), _fmt(bl["error_m_median"]))
         t.add_row("pairing error max (m)", _fmt(st["bound_m_max"]), _fmt(bl["error_m_max"]))
         out.print(t)
+        tr = res.stats.get("trajectory")
+        if tr:
+            out.print(f"positions from the corrected trajectory {tr['path']} (moved {tr['shift_m_median']:.2f} m median, "
+                      f"{tr['shift_m_max']:.2f} m max from the reported poses)", highlight=False)
         for w in res.stats.get("warnings", []):
             console.print(f"[yellow]warning:[/] {w}", highlight=False)
         out.print(f"clock offset {ck['offset_s']:+.2f} s ({ck['method']}, +-{_fmt(ck['uncertainty_s'])} s){' ' + ck['note'] if ck['note'] else ''}")

@@ -106,19 +106,49 @@ def register(app: typer.Typer) -> None:
         minutes: float = typer.Option(8.0, "--minutes", help="Survey length (minutes)."),
         test_minutes: float = typer.Option(2.0, "--test-minutes", help="Test walk length (minutes)."),
         fps: float = typer.Option(3.0, "--fps", help="Camera records per second."),
+        lidar: bool = typer.Option(True, "--lidar/--no-lidar", help="Map day 0 and align later days (--no-lidar: WiFi only)."),
+        cloud: str = typer.Option(
+            "quick", "--cloud", help="Later days' clouds for alignment: 'quick' (recorded poses) or 'map' (slower)."),
+        min_fitness: float = typer.Option(0.3, "--min-fitness", help="Refuse an alignment below this ICP fitness (0-1)."),
+        map_voxel: float = typer.Option(0.1, "--map-voxel", help="TSDF / cloud voxel of the day-0 map (m)."),
+        window: float = typer.Option(20.0, "--window", help="Mapping fragment window (s)."),
+        step: float = typer.Option(10.0, "--step", help="Mapping fragment step (s)."),
+        workers: Optional[int] = typer.Option(None, "--workers", help="Mapping process-pool size (default: CPU count)."),
         json_out: bool = JsonOpt,
     ) -> None:
-        """Simulate a scenario, ingest day 0 into a site, localize every later day, print Table 1."""
-        from dungeon.simulate.demo import run_demo
+        """Simulate a scenario, map and ingest day 0, align and localize every later day, print Table 1."""
+        from dungeon.errors import DungeonError
+        from dungeon.simulate.demo import core_failures, print_result, run_demo
 
+        if minutes <= 0 or test_minutes <= 0 or fps <= 0:
+            raise ConfigError("--minutes, --test-minutes and --fps must be positive", field="minutes")
+        cfg = params = None
+        if lidar:
+            from dungeon.mapping.pipeline import MapConfig, with_overrides
+            from dungeon.mapping.siteclouds import BUILDERS
+
+            if cloud not in BUILDERS:
+                raise ConfigError(f"--cloud must be one of {', '.join(BUILDERS)}, got {cloud!r}", field="cloud")
+            if workers is not None and workers < 1:
+                raise ConfigError("--workers must be at least 1", field="workers")
+            cfg = with_overrides(MapConfig(), voxel_m=map_voxel, cloud_voxel_m=map_voxel, site_voxel_m=map_voxel,
+                                 window_s=window, step_s=step, workers=workers).check()
+            if not 0 < min_fitness <= 1:
+                raise ConfigError("--min-fitness must be in (0, 1]", field="min_fitness")
+            from dungeon.simulate.demo import default_align_params
+
+            params = default_align_params(min_fitness)
         res = run_demo(out_dir, seed=seed, days=parse_days(days), minutes=minutes, test_minutes=test_minutes,
-                       fps=fps, console=console, quiet=json_out)
+                       fps=fps, console=console, quiet=json_out, lidar=lidar, map_config=cfg, align_params=params,
+                       cloud=cloud)
         if json_out:
             print_json(res)
-            return
-        from dungeon.simulate.demo import print_result
-
-        print_result(res, out)
+        else:
+            print_result(res, out)
+        if not res["ok"]:
+            bad = core_failures(res)
+            why = "; ".join(f"{s['stage']}: {s['detail']}" for s in bad) or "no later day was evaluated"
+            raise DungeonError(f"demo failed in the WiFi evaluation ({why})")
 
 
 def _realism(seed: int, json_out: bool) -> None:

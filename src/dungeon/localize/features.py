@@ -120,27 +120,45 @@ class ApVocabulary:
         return np.array(cols, dtype=np.int64), np.array(vals, dtype=np.float64), len(seen)
 
 
+def encode_dict_lists(index: dict, scan: dict) -> tuple[list[int], list[Any]] | None:
+    """dict BSSID -> dBm -> (columns, dBm) of the known APs as lists, or None for the slow path.
+
+    Fast because the common case (keys already lower case, every value a valid dBm) runs in C
+    loops: ``map`` over the keys, ``min``/``max``/``sum`` over the values. Anything unusual (a key
+    that is not lower case or not a string, a value out of range, NaN, not a number, an empty
+    scan) returns None so that :meth:`ApVocabulary.encode` takes the slow path, which raises the
+    right error or handles the case.
+    """
+    try:
+        vals = list(scan.values())
+        if not (RSSI_MIN <= min(vals) and max(vals) <= RSSI_MAX):
+            return None
+        total = sum(vals)
+        if total != total:  # NaN somewhere (min/max may skip it)
+            return None
+    except (TypeError, ValueError):  # not numbers; empty scan
+        return None
+    cols = list(map(index.get, scan))
+    if None in cols:
+        kc: list[int] = []
+        kv: list[Any] = []
+        for b, c, v in zip(scan, cols, vals):
+            if c is None:
+                if b.__class__ is not str or b.lower() != b:  # case folding / duplicates: slow path
+                    return None
+            else:
+                kc.append(c)
+                kv.append(v)
+        return kc, kv
+    return cols, vals
+
+
 def _encode_dict_impl(self: "ApVocabulary", scan: dict) -> tuple[np.ndarray, np.ndarray, int] | None:
     """dict BSSID -> dBm; None when a value needs the slow path (which raises the right error)."""
-    get = self.index.get
-    cols: list[int] = []
-    vals: list[float] = []
-    lowered = set()
-    try:
-        for b, v in scan.items():
-            key = b.lower()
-            lowered.add(key)
-            if not (RSSI_MIN <= v <= RSSI_MAX):  # False for NaN; TypeError for non-numbers
-                return None
-            c = get(key)
-            if c is not None:
-                cols.append(c)
-                vals.append(v)
-    except (TypeError, AttributeError):
+    fast = encode_dict_lists(self.index, scan)
+    if fast is None:
         return None
-    if len(lowered) != len(scan):
-        return None
-    return np.array(cols, dtype=np.int64), np.array(vals, dtype=np.float64), len(scan)
+    return np.array(fast[0], dtype=np.int64), np.array(fast[1], dtype=np.float64), len(scan)
 
 
 ApVocabulary._encode_dict = _encode_dict_impl  # type: ignore[attr-defined]

@@ -22,18 +22,27 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import accumulate
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from dungeon.errors import ConfigError, EmptyDatabaseError, InputError
 from dungeon.localize.base import Estimate, Neighbour
-from dungeon.localize.features import ApVocabulary, SignalTransform, check_table_rssi
+from dungeon.localize.features import (RSSI_MAX, RSSI_MIN, ApVocabulary, SignalTransform,
+                                       check_table_rssi, encode_dict_lists)
 from dungeon.types import FingerprintTable
 
+try:  # scipy's compiled sparse kernels: one C call instead of several numpy passes
+    from scipy.sparse import _sparsetools as _st
+except ImportError:  # pragma: no cover - other scipy layouts use the numpy paths
+    _st = None
+
 BACKENDS = ("auto", "sparse", "blas", "brute")
-_CHUNK = 256  # queries per dense block in batch backends
-_DENSE_GATHER_MAX = 60_000  # single query: gather whole columns when N * APs heard is below this
+_CHUNK = 256  # queries per dense block in the 'blas' backend
+_BLOCK_BYTES = 1 << 20  # sparse backend: distance block per chunk of queries (stays in cache)
+_DENSE_CELLS_MAX = 8_000_000  # keep a dense copy of X^T (batch kernel) up to this many cells
+_EXACT32 = float(1 << 24)  # integers below this are exact in float32
 SPREAD_M = 5  # neighbours whose spread feeds the uncertainty (== uncertainty.SPREAD_NEIGHBOURS)
 
 
@@ -189,7 +198,14 @@ class KNNLocalizer:
         self.col_vals_ = X.T[nz_rows, nz_cols]
         self.col_pow_ = _pow(self.col_vals_, self.p)
         self.col_len_ = np.diff(self.col_ptr_)
-        self.XT_ = np.ascontiguousarray(X.T) if len(X) <= 8192 else None
+        # float32 is exact for integer-valued vectors (dBm with integer readings and fill) whose
+        # partial sums stay below 2**24: then the batch kernel runs in float32 (half the memory
+        # traffic) and returns exactly the float64 distances
+        self.rowpow_sqrt_max_ = float(np.sqrt(self.rowpow_.max()))
+        self.exact32_ = bool(np.array_equal(X, np.round(X)) and self.rowpow_sqrt_max_ ** 2 < _EXACT32 / 4)
+        dense_ok = len(X) <= 8192 and X.size <= _DENSE_CELLS_MAX
+        self.XT_ = (np.ascontiguousarray(X.T, dtype=np.float32 if self.exact32_ else np.float64)
+                    if dense_ok else None)
         import scipy.sparse as sp
 
         # the same column-compressed arrays, seen as X^T in CSR form (A x N) for batch products
@@ -206,6 +222,7 @@ class KNNLocalizer:
         self.n_fingerprints_ = len(rows)
         self.multi_floor_ = len(np.unique(self.floors_)) > 1
         self.multi_building_ = len(np.unique(self.buildings_)) > 1
+        self._prepare_fast()
         self.uncertainty_ = None
         if self.calibrate:
             from dungeon.localize.uncertainty import UncertaintyModel
@@ -213,6 +230,23 @@ class KNNLocalizer:
             self.uncertainty_ = UncertaintyModel.fit_internal(self, self.coverage,
                                                              self.calibration_leave_out_s)
         return self
+
+    def _prepare_fast(self) -> None:
+        """Plain-Python and int32 copies for the single-query path (no numpy on tiny arrays)."""
+        self.col_rows32_ = self.col_rows_.astype(np.int32)
+        self.col_ptr32_ = self.col_ptr_.astype(np.int32)
+        ptr = self.col_ptr_.tolist()
+        self.col_span_ = [(ptr[c], ptr[c + 1]) for c in range(len(ptr) - 1)]
+        self.positions_list_ = self.positions_.tolist()
+        self.floors_list_ = self.floors_.tolist()
+        self.buildings_list_ = self.buildings_.tolist()
+        self.ids_list_ = self.ids_.tolist()
+        # the transform of every integer dBm, computed by the same numpy code as the database
+        ints = np.arange(int(RSSI_MIN), int(RSSI_MAX) + 1, dtype=np.float64)
+        self.lut_ = dict(zip(ints.tolist(), self.transform_.apply_heard(ints).tolist()))
+        self.lut_get_ = self.lut_.get
+        # p = 2 single queries through scipy's compiled CSR kernels (else the numpy formula)
+        self.sparse_one_ = _st is not None and self.p == 2 and len(self.col_rows_) < 2**31 - 1
 
     def _fitted(self) -> None:
         if not hasattr(self, "X_"):
@@ -370,19 +404,84 @@ class KNNLocalizer:
         dist = np.full((n, k), np.nan)
         aps = enc.lengths.astype(np.int64)
         known = np.flatnonzero(aps > 0)
-        chunk = max(8, (1 << 22) // self.n_fingerprints_) if backend == "sparse" else _CHUNK
-        for s in range(0, len(known), chunk):
-            blk = known[s:s + chunk]
-            D = self._block_dist(enc.take(blk), backend)
+        if not len(known):
+            return Neighbours(rows, dist, aps)
+        if backend == "sparse" and self.p == 2 and _st is not None:
+            blocks = self._p2_blocks(enc if len(known) == n else enc.take(known))
+        else:
+            blocks = self._generic_blocks(enc, known, backend)
+        for s, e, D in blocks:
+            blk = known[s:e]
             if exclude is not None:
-                for j, i in enumerate(blk):
+                for j, i in enumerate(blk.tolist()):
                     ex = exclude(i)
                     if ex is not None:
                         D[j, ex] = np.inf
             r = _topk(D, k)
             rows[blk] = r
-            dist[blk] = _root(np.take_along_axis(D, r, axis=1), self.p)
+            dist[blk] = _root(np.take_along_axis(D, r, axis=1).astype(np.float64, copy=False), self.p)
         return Neighbours(rows, dist, aps)
+
+    def _generic_blocks(self, enc: QueryBatch, known: np.ndarray, backend: str):  # noqa: ANN202
+        """(start, end, distances) over chunks of the known queries (any backend, any p)."""
+        if backend == "sparse":
+            chunk = int(np.clip((_BLOCK_BYTES * 4) // (8 * self.n_fingerprints_), 8, 4096))
+        else:
+            chunk = _CHUNK
+        for s in range(0, len(known), chunk):
+            blk = known[s:s + chunk]
+            yield s, s + len(blk), self._block_dist(enc.take(blk), backend)
+
+    def _p2_blocks(self, enc: QueryBatch):  # noqa: ANN202
+        """p = 2 'sparse' backend: (start, end, distances) over cache-sized chunks of queries.
+
+        ``D = |x|^2 + |q|^2 - 2 Q X^T`` with the sparse queries Q (CSR) times either the dense
+        X^T (``csr_matvecs``: small databases) or the sparse X^T (``csr_matmat`` then
+        ``csr_todense``: large ones), both scipy's compiled kernels. In float32 when every value
+        is an integer and every partial sum stays below 2**24, where float32 is exact (so the
+        neighbours and distances are exactly those of float64), else float64.
+        """
+        n, N = len(enc), self.n_fingerprints_
+        V = enc.vals
+        qn = np.bincount(np.repeat(np.arange(n), enc.lengths), V * V, minlength=n)
+        dense = self.XT_
+        dt = np.float64
+        if dense is not None and dense.dtype == np.float32:
+            exact = (np.array_equal(V, np.round(V))
+                     and (self.rowpow_sqrt_max_ + math.sqrt(float(qn.max()))) ** 2 < _EXACT32)
+            if exact:
+                dt = np.float32
+            else:
+                dense = None
+        itemsize = np.dtype(dt).itemsize
+        chunk = int(np.clip(_BLOCK_BYTES // (itemsize * N), 8, 4096))
+        if N * chunk >= 2**31 - 1:
+            chunk = max(1, (2**31 - 2) // N)
+        ip = enc.indptr
+        cols32 = enc.cols.astype(np.int32)
+        w = (V * -2.0).astype(dt, copy=False)
+        rp = self.rowpow_.astype(dt, copy=False)
+        qd = qn.astype(dt, copy=False)
+        A = self.X_.shape[1]
+        xt_flat = dense.ravel() if dense is not None else None
+        if dense is None:
+            bp, bj, bx = self.col_ptr32_, self.col_rows32_, self.col_vals_
+            Cp = np.empty(chunk + 1, dtype=np.int32)
+            Cj = np.empty(chunk * N, dtype=np.int32)
+            Cx = np.empty(chunk * N, dtype=np.float64)
+        for s in range(0, n, chunk):
+            e = min(n, s + chunk)
+            M = e - s
+            a, b = int(ip[s]), int(ip[e])
+            sp_ = (ip[s:e + 1] - a).astype(np.int32)
+            D = np.empty((M, N), dtype=dt)
+            np.add(rp[None, :], qd[s:e, None], out=D)
+            if dense is not None:
+                _st.csr_matvecs(M, A, N, sp_, cols32[a:b], w[a:b], xt_flat, D.ravel())
+            else:
+                _st.csr_matmat(M, N, sp_, cols32[a:b], w[a:b], bp, bj, bx, Cp, Cj, Cx)
+                _st.csr_todense(M, N, Cp, Cj, Cx, D)
+            yield s, e, D
 
     # ------------------------------------------------------------------ estimates
     def _weights(self, d: np.ndarray) -> np.ndarray:
@@ -458,51 +557,107 @@ class KNNLocalizer:
 
     def predict_one(self, scan: Any) -> Estimate:
         """One scan: sparse fast path (reads only the columns of the APs it heard)."""
-        if not hasattr(self, "X_"):
+        try:
+            lut_get = self.lut_get_
+        except AttributeError:
             self._fitted()
-        cols, vals = self._encode_scan(scan)
+            self._prepare_fast()  # fitted by an older version of this class
+            lut_get = self.lut_get_
+        fast = encode_dict_lists(self.vocabulary_.index, scan) if type(scan) is dict else None
+        vals: Any = None
+        if fast is not None:
+            cols, dbm = fast
+            vals = list(map(lut_get, dbm))  # the database's own transform of integer dBm
+            if None in vals:
+                vals = None
+            elif 0.0 in vals:  # at or below the fill: not heard
+                keep = [i for i, v in enumerate(vals) if v != 0.0]
+                cols, vals = [cols[i] for i in keep], [vals[i] for i in keep]
+        if vals is None:
+            ca, va = self._encode_scan(scan)
+            cols, vals = ca.tolist(), va.tolist()
         h = len(cols)
         if h == 0:
             return Estimate.unknown("no access point of the scan is in the database", 0)
-        N = self.n_fingerprints_
-        if self.p == 2 and self.XT_ is not None and N * h <= _DENSE_GATHER_MAX:
-            d = vals @ self.XT_[cols]  # small database: gather whole columns, one GEMV
-            d *= -2.0
-            d += self.rowpow_
+        p = self.p
+        if p == 2:
+            const = sum([v * v for v in vals])
         else:
-            d = self._sparse_dist(cols, vals, const=False)
-        const = float(_pow(vals, self.p).sum())
+            const = float(_pow(np.asarray(vals), p).sum())
+        if self.sparse_one_:
+            d = self._sparse_dist_one(cols, vals)
+        else:
+            d = self._sparse_dist(np.asarray(cols, dtype=np.intp), np.asarray(vals, dtype=np.float64),
+                                  const=False)
         m = self._search_k()
         k = self.k
         if m == 1:
-            r = [int(d.argmin())]
+            i = d.argmin().item()
+            r, dd = [i], [d.item(i)]
+        elif m <= 16:
+            r, dd = _argmin_k(d, m)
         else:
             r = _topk1(d, m)
-        dd = d[r] + const
-        dist = (np.sqrt(np.maximum(dd, 0.0)) if self.p == 2 else _root(dd, self.p)).tolist()
+            dd = d[r].tolist()
+        if p == 2:
+            dist = [math.sqrt(x + const) if x + const > 0.0 else 0.0 for x in dd]
+        else:
+            dist = _root(np.asarray(dd) + const, p).tolist()
+        P = self.positions_list_
+        ids = self.ids_list_
         if k == 1:
             i = r[0]
-            pos = self.positions_[i].copy()
-            floor, bld = int(self.floors_[i]), int(self.buildings_[i])
-            neigh = (Neighbour(int(self.ids_[i]), dist[0], 1.0),)
+            pos_l = P[i]
+            floor, bld = self.floors_list_[i], self.buildings_list_[i]
+            neigh = (Neighbour(ids[i], dist[0], 1.0),)
         else:
             rk, dk = r[:k], dist[:k]
-            w = [1.0] * k if self.weights == "uniform" else [1.0 / max(x, 1e-9) for x in dk]
-            blds = self.buildings_[rk].tolist()
-            floors = self.floors_[rk].tolist()
-            bld = _vote1(blds, w)
-            floor = _vote1(floors, [wi if b == bld else 0.0 for wi, b in zip(w, blds)])
+            w = [1.0] * k if self.weights == "uniform" else [1.0 / (x if x > 1e-9 else 1e-9) for x in dk]
+            B, F = self.buildings_list_, self.floors_list_
             ww = w
-            if self.restrict_to_vote:
-                ww = [wi if (b == bld and f == floor) else 0.0 for wi, b, f in zip(w, blds, floors)]
+            if self.multi_building_ or self.multi_floor_:
+                blds = [B[i] for i in rk]
+                floors = [F[i] for i in rk]
+                bld = _vote1(blds, w)
+                floor = _vote1(floors, [wi if b == bld else 0.0 for wi, b in zip(w, blds)])
+                if self.restrict_to_vote:
+                    ww = [wi if (b == bld and f == floor) else 0.0 for wi, b, f in zip(w, blds, floors)]
+            else:  # one building, one floor: every vote is unanimous
+                bld, floor = B[rk[0]], F[rk[0]]
+            px = py = pz = 0.0
+            for wi, i in zip(ww, rk):
+                x, y, z = P[i]
+                px += wi * x
+                py += wi * y
+                pz += wi * z
             tw = sum(ww)
-            pos = (np.asarray(ww) @ self.positions_[rk]) / tw
+            pos_l = [px / tw, py / tw, pz / tw]
             sw = sum(w)
-            neigh = tuple(Neighbour(int(self.ids_[i]), di, wi / sw) for i, di, wi in zip(rk, dk, w))
+            neigh = tuple([Neighbour(ids[i], di, wi / sw) for i, di, wi in zip(rk, dk, w)])
         unc = float("nan")
         if self.uncertainty_ is not None:
-            unc = self.uncertainty_.radius_one(self.positions_[r[:SPREAD_M]], pos)
-        return Estimate(True, pos, floor, bld, unc, neigh, h)
+            unc = self.uncertainty_.radius_lists([P[i] for i in r[:SPREAD_M]], pos_l)
+        return Estimate(True, np.array(pos_l), floor, bld, unc, neigh, h)
+
+    def _sparse_dist_one(self, cols: list[int], vals: list[float]) -> np.ndarray:
+        """p = 2 distances minus the query's own term, with one compiled call (scipy's ``csc_matvec``).
+
+        ``d = |x|^2 - 2 q.x`` accumulates ``-2 q_a x_a`` over the stored entries of the heard
+        APs' columns only. The kernel walks columns ``j`` over ``ptr[j]..ptr[j+1]``; it is handed
+        the pairs ``(start, end)`` of the heard columns in descending column order, so that the
+        ranges between two pairs are empty (their weight is 0 anyway): no gather, no copy.
+        """
+        se = self.col_span_
+        ap: list[int] = []
+        xs: list[float] = []
+        for c, v in sorted(zip(cols, vals), reverse=True):
+            ap += se[c]
+            xs.append(-2.0 * v)
+            xs.append(0.0)
+        d = self.rowpow_.copy()
+        _st.csc_matvec(self.n_fingerprints_, len(xs) - 1, np.array(ap, dtype=np.int32), self.col_rows32_,
+                       self.col_vals_, np.array(xs), d)
+        return d
 
 
 # ---------------------------------------------------------------------- helpers
@@ -522,6 +677,18 @@ def _root(d: np.ndarray, p: float) -> np.ndarray:
     if p == 1:
         return d
     return d ** (1.0 / p)
+
+
+def _argmin_k(d: np.ndarray, k: int) -> tuple[list[int], list[float]]:
+    """The k smallest of one row by repeated argmin (ties to the first row); overwrites ``d``."""
+    rows, vals = [], []
+    inf = math.inf
+    for _ in range(min(k, len(d))):
+        i = d.argmin().item()
+        rows.append(i)
+        vals.append(d.item(i))
+        d[i] = inf
+    return rows, vals
 
 
 def _topk1(d: np.ndarray, k: int) -> list[int]:

@@ -21,8 +21,10 @@ of test errors inside it (``coverage_measured``) on each benchmark.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+import math
+from bisect import bisect_right
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
@@ -33,6 +35,27 @@ SPREAD_NEIGHBOURS = 5  # keep equal to knn.SPREAD_M
 MAX_QUERIES = 800
 MIN_QUERIES = 20
 SEED = 20231206
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """``np.interp`` for one point, with numpy's arithmetic (so results are identical)."""
+    n = len(xp)
+    if x != x:
+        return x
+    if x < xp[0]:
+        return fp[0]
+    if x > xp[-1]:
+        return fp[-1]
+    j = bisect_right(xp, x) - 1
+    if j >= n - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    r = slope * (x - xp[j]) + fp[j]
+    if r != r:
+        r = slope * (x - xp[j + 1]) + fp[j + 1]
+        if r != r and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r
 
 
 def spread_score(loc: "KNNLocalizer", nb: "Neighbours", positions: np.ndarray) -> np.ndarray:
@@ -64,11 +87,23 @@ class UncertaintyModel:
         out[ok] = np.interp(s[ok], self.centres, self.radii)
         return out
 
+    _lists: tuple | None = field(default=None, repr=False, compare=False)
+
     def radius_one(self, neighbour_positions: np.ndarray, position: np.ndarray) -> float:
         """Radius for one estimate from its (up to SPREAD_NEIGHBOURS) nearest fingerprints."""
         dx = neighbour_positions[:, :2] - position[:2]
         s = float(np.median(np.sqrt((dx * dx).sum(axis=1))))
         return float(np.interp(s, self.centres, self.radii))
+
+    def radius_lists(self, neighbour_positions: Sequence[Sequence[float]], position: Sequence[float]) -> float:
+        """:meth:`radius_one` in plain Python (same arithmetic, same result; for one query)."""
+        x, y = position[0], position[1]
+        ds = sorted([math.sqrt((p[0] - x) * (p[0] - x) + (p[1] - y) * (p[1] - y)) for p in neighbour_positions])
+        n = len(ds)
+        s = ds[n // 2] if n % 2 else (ds[n // 2 - 1] + ds[n // 2]) / 2.0
+        if self._lists is None:
+            self._lists = (self.centres.tolist(), self.radii.tolist())
+        return _interp(s, *self._lists)
 
     @staticmethod
     def from_errors(scores: np.ndarray, errors: np.ndarray, coverage: float) -> "UncertaintyModel":

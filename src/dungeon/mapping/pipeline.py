@@ -312,10 +312,10 @@ def simple_floorplan(points_arkit: np.ndarray, out: Path, px_per_m: float) -> di
 
 
 def _write_json(path: Path, obj: dict) -> None:
-    from dungeon.cli.common import _clean
+    from dungeon.jsonutil import to_jsonable
 
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(_clean(obj), indent=2, default=str))
+    tmp.write_text(json.dumps(to_jsonable(obj), indent=2, default=str))
     tmp.replace(path)
 
 

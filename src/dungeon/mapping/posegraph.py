@@ -7,7 +7,13 @@
   Each is verified by registration: a coarse 2-D correlative search (gravity is known, so x, z
   and yaw only) against wall points, then point-to-plane ICP. Its information matrix is built
   from the point-to-plane residuals, with the weak directions (a corridor's free axis) zeroed.
-* Open3D's Levenberg-Marquardt global optimization solves the graph.
+* Verified loops then pass three robustness checks before they may move anything (see
+  :func:`optimize`): the drift prior (a correction the drift cannot explain is an alias), pairwise
+  agreement (loops of the same revisit must close their cycle), and a batch solve that drops the
+  worst violated loop and re-solves. Loop covariances are floored at the fragment-model error
+  (``loop_sigma_m``): ICP's own figure (millimetres) made every loop, aliases included, rigid.
+* Open3D's Levenberg-Marquardt global optimization solves the graph; when the reported poses
+  already satisfy the kept loops within their noise, they are returned unchanged.
 Fragment frames are the ARKit world axes (y up) translated, so "yaw" is a rotation about y.
 """
 
@@ -37,7 +43,7 @@ class GraphConfig:
     hypotheses: int = 4
     prior_floor_m: float = 1.0
     gate_sigmas: float = 3.0
-    max_loop_residual_m: float = 0.3
+    max_loop_residual_m: float = 0.3  # used by loop_residual() reports only
     max_loop_residual_deg: float = 1.5
     max_odometry_sigmas: float = 3.0
     ambiguity_ratio: float = 0.9
@@ -52,6 +58,16 @@ class GraphConfig:
     drift_floor_m: float = 0.02
     preference_loop_closure: float = 2.0
     edge_prune_threshold: float = 0.25
+    loop_sigma_m: float = 0.15  # floor of a loop's 1-sigma error (fragments bent by drift)
+    loop_sigma_deg: float = 0.5
+    consistency_chi2: float = 16.8  # pairwise cycle test of loops far apart (6 dof, 99 %)
+    residual_chi2: float = 12.6  # a loop left violated beyond this after the solve is dropped (95 %)
+    keep_raw_chi2: float = 2.0  # mean loop chi2 of the reported poses below which they are kept
+    revisit_steps: int = 2  # loops this close on both sides belong to the same revisit
+    agree_m: float = 0.35  # ... and must close their cycle within this (+ agree_step_m a step)
+    agree_deg: float = 1.0
+    agree_step_m: float = 0.05
+    agree_step_deg: float = 0.5
 
 
 @dataclass
@@ -324,7 +340,7 @@ def odometry_information(distance_m: float, dt_s: float, cfg: GraphConfig) -> np
 
 
 def _solve(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
-           loops: list[PairResult], cfg: GraphConfig) -> list[np.ndarray]:
+           loops: list[PairResult], cfg: GraphConfig, infos: list[np.ndarray] | None = None) -> list[np.ndarray]:
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -334,9 +350,10 @@ def _solve(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarr
     for i, j, info in odometry:
         meas = invert(references[j]) @ references[i]
         g.edges.append(reg.PoseGraphEdge(i, j, meas, info, uncertain=False))
-    for lp in loops:
+    for k, lp in enumerate(loops):
+        info = np.asarray(lp.information) if infos is None else infos[k]
         g.edges.append(reg.PoseGraphEdge(lp.source, lp.target, np.asarray(lp.transformation),
-                                         np.asarray(lp.information), uncertain=False))
+                                         info, uncertain=False))
     if loops:
         opt = reg.GlobalOptimizationOption(
             max_correspondence_distance=cfg.icp_distances_m[-1],
@@ -374,30 +391,200 @@ def odometry_strain(references: list[np.ndarray], odometry: list[tuple[int, int,
     return worst
 
 
+def rotvec_error(e: np.ndarray) -> np.ndarray:
+    """6-vector (Open3D order rx ry rz tx ty tz) of a small 4x4 error transform."""
+    from scipy.spatial.transform import Rotation
+
+    return np.concatenate([Rotation.from_matrix(e[:3, :3]).as_rotvec(), e[:3, 3]])
+
+
+def loop_covariance(lp: PairResult, cfg: GraphConfig) -> np.ndarray:
+    """Realistic 6x6 covariance of a verified loop: ICP's own figure floored at the fragment-model error.
+
+    Fragments are integrated from drifting poses (a 1-2 % scale error bends a 20 s window by
+    ~0.2 m), so a loop is never better than ``loop_sigma_m`` / ``loop_sigma_deg``; directions
+    the geometry does not constrain (a corridor's axis) get a huge variance.
+    """
+    info = np.asarray(lp.information, float)
+    w, v = np.linalg.eigh(info)
+    big = 1e4
+    good = w > 1e-9 * max(w.max(), 1e-30)
+    cov = (v[:, good] / w[good]) @ v[:, good].T + big * (v[:, ~good] @ v[:, ~good].T)
+    cov[:3, :3] += np.eye(3) * np.radians(cfg.loop_sigma_deg) ** 2
+    cov[3:, 3:] += np.eye(3) * cfg.loop_sigma_m ** 2
+    return cov
+
+
+def loop_information(lp: PairResult, cfg: GraphConfig) -> np.ndarray:
+    """Information used in the pose graph: the inverse of :func:`loop_covariance`, weak axes zeroed."""
+    info = np.linalg.inv(loop_covariance(lp, cfg))
+    return (info + info.T) / 2
+
+
+def _chain_covariance(odo_cov: np.ndarray, a: int, b: int) -> np.ndarray:
+    """Covariance of the reported relative pose of fragments ``a`` and ``b``.
+
+    Drift is systematic (a yaw rate, a scale error), so the standard deviations of the steps add
+    up along the chain rather than their variances.
+    """
+    lo, hi = min(a, b), max(a, b)
+    if hi <= lo:
+        return np.zeros((6, 6))
+    sig = np.sqrt(np.clip(np.diagonal(odo_cov[lo:hi], axis1=1, axis2=2), 0, None)).sum(0)
+    return np.diag(sig ** 2)
+
+
+def _odometry_covariances(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]]) -> np.ndarray:
+    cov = np.zeros((max(len(references) - 1, 0), 6, 6))
+    for i, j, info in odometry:
+        if j == i + 1:
+            cov[i] = np.linalg.inv(info)
+    return cov
+
+
+def loop_correction_sigmas(lp: PairResult, references: list[np.ndarray], odo_cov: np.ndarray,
+                           cfg: GraphConfig) -> float:
+    """Mahalanobis distance of a loop's correction (measured vs reported relative pose) under the drift prior."""
+    rep = invert(references[lp.target]) @ references[lp.source]
+    v = rotvec_error(invert(rep) @ np.asarray(lp.transformation))
+    cov = _chain_covariance(odo_cov, lp.source, lp.target) + loop_covariance(lp, cfg)
+    return float(np.sqrt(max(v @ np.linalg.solve(cov, v), 0.0)))
+
+
+def pair_consistency(a: PairResult, b: PairResult, references: list[np.ndarray], odo_cov: np.ndarray,
+                     cfg: GraphConfig, covs: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """Mahalanobis distance of the cycle loop a -> odometry -> loop b -> odometry (0 when they agree).
+
+    Two loops of the same revisit are joined by short odometry chains, so they must agree
+    closely; loops far apart in time are tested only as loosely as the drift allows.
+    """
+    v = _cycle_error(a, b, references)
+    cov = (_chain_covariance(odo_cov, a.source, b.source) + _chain_covariance(odo_cov, a.target, b.target)
+           + (sum(covs) if covs is not None else loop_covariance(a, cfg) + loop_covariance(b, cfg)))
+    return float(np.sqrt(max(v @ np.linalg.solve(cov, v), 0.0)))
+
+
+def _cycle_error(a: PairResult, b: PairResult, references: list[np.ndarray]) -> np.ndarray:
+    ra = [np.asarray(r, float) for r in references]
+    ss = invert(ra[a.source]) @ ra[b.source]  # reported source a -> source b
+    tt = invert(ra[a.target]) @ ra[b.target]
+    return rotvec_error(invert(ss) @ invert(np.asarray(a.transformation)) @ tt @ np.asarray(b.transformation))
+
+
+def _weak_translation(lp: PairResult) -> np.ndarray:
+    h = np.asarray(lp.information, float)[3:, 3:]
+    w, v = np.linalg.eigh(h)
+    return v[:, w <= 1e-9 * max(w.max(), 1e-30)].T
+
+
+def same_revisit_agree(a: PairResult, b: PairResult, references: list[np.ndarray], cfg: GraphConfig) -> bool | None:
+    """For two loops of the same revisit (fragments at most ``revisit_steps`` apart on both sides):
+    do they close their cycle within ``agree_m`` / ``agree_deg`` (plus a little per odometry step)?
+
+    Only directions both loops constrain are compared (a corridor slide is not a disagreement).
+    None when the loops are not of the same revisit.
+    """
+    ds, dt = abs(a.source - b.source), abs(a.target - b.target)
+    if ds > cfg.revisit_steps or dt > cfg.revisit_steps:
+        return None
+    v = _cycle_error(a, b, references)
+    t = v[3:].copy()
+    weak = [u for u in np.concatenate([_weak_translation(a), _weak_translation(b)]) if len(u)]
+    basis: list[np.ndarray] = []
+    for u in weak:  # orthonormal basis of the weak directions
+        for q in basis:
+            u = u - np.dot(u, q) * q
+        if np.linalg.norm(u) > 1e-6:
+            basis.append(u / np.linalg.norm(u))
+    for q in basis:
+        t = t - np.dot(t, q) * q
+    steps = ds + dt
+    ang = float(np.degrees(np.linalg.norm(v[:3])))
+    return bool(np.linalg.norm(t) <= cfg.agree_m + cfg.agree_step_m * steps
+                and ang <= cfg.agree_deg + cfg.agree_step_deg * steps)
+
+
+def consistent_set(loops: list[PairResult], references: list[np.ndarray], odo_cov: np.ndarray,
+                   cfg: GraphConfig) -> list[int]:
+    """Indices of a large set of mutually consistent loops (greedy maximum clique of pairwise agreement)."""
+    n = len(loops)
+    ok = np.eye(n, dtype=bool)
+    lim = np.sqrt(cfg.consistency_chi2)
+    covs = [loop_covariance(lp, cfg) for lp in loops]
+    for i in range(n):
+        for j in range(i + 1, n):
+            near = same_revisit_agree(loops[i], loops[j], references, cfg)
+            if near is None:
+                near = pair_consistency(loops[i], loops[j], references, odo_cov, cfg, (covs[i], covs[j])) <= lim
+            ok[i, j] = ok[j, i] = near
+    degree = ok.sum(1)
+    members: list[int] = []
+    for k in sorted(range(n), key=lambda k: (-degree[k], -loops[k].fitness)):
+        if all(ok[k, m] for m in members):
+            members.append(k)
+    return sorted(members)
+
+
+def _loop_chi2(lp: PairResult, poses: list[np.ndarray], info: np.ndarray) -> float:
+    v = rotvec_error(invert(np.asarray(lp.transformation)) @ invert(poses[lp.target]) @ poses[lp.source])
+    return float(max(v @ info @ v, 0.0))
+
+
 def optimize(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
              loops: list[PairResult], cfg: GraphConfig) -> tuple[list[np.ndarray], dict]:
-    """Open3D LM pose-graph optimization with a consistency check on the loops.
+    """Pose-graph optimization of the loops that survive the drift prior and agree with each other.
 
-    Verified loops are added best-fitting first; after each, the graph is re-solved and the loop
-    is dropped (``reason`` set) if it or an earlier loop is left violated by more than
-    ``max_loop_residual_m`` / ``max_loop_residual_deg``: two loops that cannot both hold mean
-    one of them is an alias. Returns the fragment-to-world poses and counts.
+    1. prior gate: a loop's correction must be within ``gate_sigmas`` of the drift accumulated
+       between its fragments (odometry chain) plus the loop's own (floored) uncertainty;
+    2. agreement: the largest set of loops that pairwise close their cycles
+       (``consistency_chi2``) is kept; aliases disagree with the loops of the same revisit;
+    3. one batch solve, then the worst loop left violated beyond ``residual_chi2`` (or an
+       odometry edge bent beyond ``max_odometry_sigmas``) is dropped and the graph re-solved;
+    4. if the reported poses already satisfy the kept loops within their noise (mean chi2 per
+       loop below ``keep_raw_chi2``), the correction is noise: the reported poses are returned.
+    Rejected loops get ``accepted = False`` and a ``reason``. Returns fragment-to-world poses and counts.
     """
-    cands = sorted((lp for lp in loops if lp.accepted), key=lambda lp: -lp.fitness)
-    kept: list[PairResult] = []
-    poses = [np.asarray(r, float) for r in references]
+    refs = [np.asarray(r, float) for r in references]
+    odo_cov = _odometry_covariances(refs, odometry)
+    cands = [lp for lp in loops if lp.accepted]
+    gated = []
     for lp in cands:
-        trial = _solve(references, odometry, kept + [lp], cfg)
-        res = [loop_residual(x, trial) for x in kept + [lp]]
-        res_m, res_deg = max(r[0] for r in res), max(r[1] for r in res)
-        strain = odometry_strain(references, odometry, trial)
-        if res_m > cfg.max_loop_residual_m or res_deg > cfg.max_loop_residual_deg \
-                or strain > cfg.max_odometry_sigmas:
+        m = loop_correction_sigmas(lp, refs, odo_cov, cfg)
+        if m > cfg.gate_sigmas:
             lp.accepted = False
-            lp.reason = (f"inconsistent with the other edges (loops off by {res_m:.2f} m, "
-                         f"{res_deg:.1f} deg; odometry bent {strain:.1f} sigma)")
-            continue
-        kept.append(lp)
-        poses = trial
-    return poses, {"nodes": len(poses), "odometry_edges": len(odometry), "loop_edges": len(cands),
-                   "loop_edges_kept": len(kept)}
+            lp.reason = f"correction {m:.1f} sigma beyond the drift prior"
+        else:
+            gated.append(lp)
+    members = set(consistent_set(gated, refs, odo_cov, cfg))
+    kept = []
+    for k, lp in enumerate(gated):
+        if k in members:
+            kept.append(lp)
+        else:
+            lp.accepted = False
+            lp.reason = "disagrees with the other loops (cycle not closed)"
+    stats = {"nodes": len(refs), "odometry_edges": len(odometry), "loop_edges": len(cands),
+             "loops_after_prior": len(gated), "loops_consistent": len(kept), "solves": 0}
+    poses = refs
+    while kept:
+        infos = [loop_information(lp, cfg) for lp in kept]
+        trial = _solve(refs, odometry, kept, cfg, infos)
+        stats["solves"] += 1
+        chi = [_loop_chi2(lp, trial, inf) for lp, inf in zip(kept, infos)]
+        worst = int(np.argmax(chi))
+        strain = odometry_strain(refs, odometry, trial)
+        if chi[worst] <= cfg.residual_chi2 and strain <= cfg.max_odometry_sigmas:
+            poses = trial
+            break
+        bad = kept.pop(worst)
+        bad.accepted = False
+        bad.reason = (f"inconsistent with the other edges (loop chi2 {chi[worst]:.1f}; "
+                      f"odometry bent {strain:.1f} sigma)")
+    raw_chi = float(np.mean([_loop_chi2(lp, refs, loop_information(lp, cfg)) for lp in kept])) if kept else 0.0
+    opt_chi = float(np.mean([_loop_chi2(lp, poses, loop_information(lp, cfg)) for lp in kept])) if kept else 0.0
+    kept_raw = bool(kept) and raw_chi <= cfg.keep_raw_chi2
+    if kept_raw:
+        poses = refs
+    stats.update(loop_edges_kept=len(kept), loop_chi2_raw=raw_chi, loop_chi2_optimized=opt_chi,
+                 kept_reported=kept_raw or not kept)
+    return poses, stats

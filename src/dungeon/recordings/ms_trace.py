@@ -10,13 +10,14 @@ from __future__ import annotations
 import gzip
 import math
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
 from dungeon.errors import InputError
+from dungeon.recordings.ms_rows import WifiRows, _first_last, fast_imu, fast_wifi
 from dungeon.recordings.wifi_csv import BSSID_RE
 from dungeon.types import FingerprintTable, Reading, Scan
 
@@ -37,16 +38,18 @@ def _line(text: str, pos: int) -> int:
     return text.count("\n", 0, pos) + 1
 
 
-def _read_all(path: Path) -> str:
+def _read_bytes(path: Path) -> bytes:
+    """The (decompressed) bytes of a trace."""
     try:
         if path.name.endswith(".gz"):
-            with gzip.open(path, "rb") as fh:
-                data = fh.read()
-        else:
-            data = path.read_bytes()
+            return gzip.decompress(path.read_bytes())
+        return path.read_bytes()
     except (EOFError, gzip.BadGzipFile, zlib.error) as exc:
         raise InputError(f"cannot read the gzip stream ({exc}): truncated or not gzip", path=path) from None
-    return data.decode("utf-8", errors="replace")
+
+
+def _read_all(path: Path) -> str:
+    return _read_bytes(path).decode("utf-8", errors="replace")
 
 
 def _typed_lines(text: str, markers: tuple[str, ...]) -> list[tuple[int, str]]:
@@ -75,20 +78,70 @@ def _lines(path: Path) -> Iterator[tuple[int, str]]:
         raise InputError(f"cannot read the gzip stream ({exc}): truncated or not gzip", path=path) from None
 
 
-@dataclass
-class MsTrace:
-    """One walked path: header fields, WiFi scans, waypoints, and IMU rows on demand."""
+def _imu_rows(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """IMU rows by type, row by row (any shape of file)."""
+    rows: dict[str, tuple[list[int], list[list[float]]]] = {}
+    for _, text in _lines(path):
+        if text.startswith("#"):
+            continue
+        parts = text.rstrip("\r\n").split("\t")
+        if len(parts) > 2 and parts[1] in IMU_TYPES:
+            try:
+                vals = [float(v) for v in parts[2:]]
+                t = int(parts[0])
+            except ValueError:
+                continue
+            ts, vs = rows.setdefault(parts[1], ([], []))
+            ts.append(t)
+            vs.append(vals)
+    out = {}
+    for k, (ts, vs) in rows.items():
+        width = min(len(v) for v in vs)
+        out[k] = (np.asarray(ts, dtype=np.int64), np.asarray([v[:width] for v in vs], dtype=float))
+    return out
 
-    name: str
-    path: Path
-    start_ms: int
-    end_ms: int | None
-    header: dict[str, str]
-    scans: list[Scan]  # time in UTC s; Reading.last_seen UTC s
-    waypoint_times_ms: np.ndarray  # (K,) int64
-    waypoints_xy: np.ndarray  # (K, 2)
-    freqs: dict[str, int] = field(default_factory=dict)
-    _imu: dict[str, tuple[np.ndarray, np.ndarray]] | None = field(default=None, repr=False)
+
+class MsTrace:
+    """One walked path: header fields, WiFi scans, waypoints, and IMU rows on demand.
+
+    WiFi readings are held as arrays (``wifi``); ``scans`` builds the :class:`Scan` objects on
+    first use. ``imu`` parses the IMU rows from the file on first use.
+    """
+
+    def __init__(
+        self, name: str, path: Path, start_ms: int, end_ms: int | None, header: dict[str, str],
+        scans: list[Scan] | None = None, waypoint_times_ms: np.ndarray | None = None,
+        waypoints_xy: np.ndarray | None = None, freqs: dict[str, int] | None = None,
+        _imu: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, *, wifi: WifiRows | None = None,
+    ) -> None:
+        self.name, self.path, self.start_ms, self.end_ms, self.header = name, path, start_ms, end_ms, header
+        self._scans = scans
+        self._wifi = wifi
+        self.waypoint_times_ms = np.zeros(0, np.int64) if waypoint_times_ms is None else waypoint_times_ms  # (K,) int64
+        self.waypoints_xy = np.zeros((0, 2)) if waypoints_xy is None else waypoints_xy  # (K, 2)
+        self.freqs = {} if freqs is None else freqs
+        self._imu = _imu
+
+    def __repr__(self) -> str:
+        return f"MsTrace(name={self.name!r}, path={str(self.path)!r}, start_ms={self.start_ms}, scans={self.wifi.n_scans})"
+
+    @property
+    def scans(self) -> list[Scan]:
+        """WiFi scans (time in UTC s; Reading.last_seen UTC s)."""
+        if self._scans is None:
+            self._scans = self.wifi.scans() if self._wifi is not None else []
+        return self._scans
+
+    @scans.setter
+    def scans(self, value: list[Scan]) -> None:
+        self._scans, self._wifi = value, None
+
+    @property
+    def wifi(self) -> WifiRows:
+        """The WiFi readings as arrays."""
+        if self._wifi is None:
+            self._wifi = WifiRows.from_scans(self._scans or [])
+        return self._wifi
 
     @property
     def waypoints(self) -> tuple[np.ndarray, np.ndarray]:
@@ -99,25 +152,12 @@ class MsTrace:
     def imu(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """IMU rows by type: (times ms (M,), values (M, k)); parsed from the file on first use."""
         if self._imu is None:
-            rows: dict[str, tuple[list[int], list[list[float]]]] = {}
-            for _, text in _lines(self.path):
-                if text.startswith("#"):
-                    continue
-                parts = text.rstrip("\r\n").split("\t")
-                if len(parts) > 2 and parts[1] in IMU_TYPES:
-                    try:
-                        vals = [float(v) for v in parts[2:]]
-                        t = int(parts[0])
-                    except ValueError:
-                        continue
-                    ts, vs = rows.setdefault(parts[1], ([], []))
-                    ts.append(t)
-                    vs.append(vals)
-            out = {}
-            for k, (ts, vs) in rows.items():
-                width = min(len(v) for v in vs)
-                out[k] = (np.asarray(ts, dtype=np.int64), np.asarray([v[:width] for v in vs], dtype=float))
-            self._imu = out
+            fast = None
+            try:
+                fast = fast_imu(_read_bytes(Path(self.path)), IMU_TYPES)
+            except InputError:
+                pass  # the row reader words it
+            self._imu = fast if fast is not None else _imu_rows(Path(self.path))
         return self._imu
 
     def positions_at(self, times_ms: np.ndarray) -> np.ndarray:
@@ -133,10 +173,57 @@ class MsTrace:
         return out
 
 
-def parse_trace(path: Path) -> MsTrace:
-    """Parse one trace file, validating the rows used for fingerprints."""
-    p = Path(path)
+def _header(data: bytes) -> dict[str, str]:
+    """``key:value`` items of the leading ``#`` lines (within the first 8000 characters)."""
     header: dict[str, str] = {}
+    for line in data[:32100].decode("utf-8", errors="replace")[:8000].split("\n"):
+        if not line.startswith("#"):
+            break
+        for item in line[1:].strip().split("\t"):
+            if ":" in item:
+                k, v = item.split(":", 1)
+                header[k.strip()] = v.strip()
+    return header
+
+
+def _waypoint(parts: list[str], p: Path, line: Any) -> tuple[float, float]:
+    """(x, y) of a TYPE_WAYPOINT row (``line()`` gives its number for errors)."""
+    if len(parts) < 4:
+        raise InputError("expected TYPE_WAYPOINT x y", path=p, line=line())
+    try:
+        x, y = float(parts[2]), float(parts[3])
+    except ValueError:
+        raise InputError(f"{parts[2:4]}: expected metres", path=p, line=line(), field="waypoint") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InputError("expected finite waypoint coordinates", path=p, line=line(), field="waypoint")
+    return x, y
+
+
+def _parse_fast(p: Path, data: bytes, header: dict[str, str]):
+    """Bulk parse: (WifiRows, waypoint times, xy, freqs, first time) or None when the rows need care."""
+    fast = fast_wifi(data, header.get("Model", ""))
+    if fast is None:
+        return None
+    rows, freqs, wps, wifi_first, wifi_t0 = fast
+    wp_t: list[int] = []
+    wp_xy: list[tuple[float, float]] = []
+    first = (wifi_first, wifi_t0) if wifi_first is not None else None
+    for k, a, b in wps:
+        parts = data[a:b].decode("utf-8", errors="replace").rstrip("\r").split("\t")
+        try:
+            t = int(parts[0])
+            xy = _waypoint(parts, p, lambda: k + 1)
+        except (ValueError, InputError):
+            return None
+        if first is None or k < first[0]:
+            first = (k, t)
+        wp_t.append(t)
+        wp_xy.append(xy)
+    return rows, wp_t, wp_xy, freqs, (first[1] if first else None)
+
+
+def _parse_rows(p: Path, text_all: str, header: dict[str, str]):
+    """Row-by-row parse (validating and wording errors): (scans, waypoint times, xy, freqs, first time)."""
     scans: list[Scan] = []
     wp_t: list[int] = []
     wp_xy: list[tuple[float, float]] = []
@@ -144,21 +231,11 @@ def parse_trace(path: Path) -> MsTrace:
     cur_t: int | None = None
     cur: list[Reading] = []
     first_t: int | None = None
-    n_lines = 0
 
     def flush() -> None:
         if cur:
             scans.append(Scan(time=cur_t / 1000.0, readings=tuple(cur), device=header.get("Model", "")))
 
-    text_all = _read_all(p)
-    n_lines = 0 if not text_all else text_all.count("\n") + (0 if text_all.endswith("\n") else 1)
-    for line in text_all[:8000].split("\n"):
-        if not line.startswith("#"):
-            break
-        for item in line[1:].strip().split("\t"):
-            if ":" in item:
-                k, v = item.split(":", 1)
-                header[k.strip()] = v.strip()
     good_bssid: dict[str, str] = {}
     for pos, text in _typed_lines(text_all, ("\tTYPE_WIFI\t", "\tTYPE_WAYPOINT\t")):
         if text.startswith("#"):
@@ -171,16 +248,8 @@ def parse_trace(path: Path) -> MsTrace:
         if first_t is None:
             first_t = t
         if parts[1] == "TYPE_WAYPOINT":
-            if len(parts) < 4:
-                raise InputError("expected TYPE_WAYPOINT x y", path=p, line=_line(text_all, pos))
-            try:
-                x, y = float(parts[2]), float(parts[3])
-            except ValueError:
-                raise InputError(f"{parts[2:4]}: expected metres", path=p, line=_line(text_all, pos), field="waypoint") from None
-            if not (math.isfinite(x) and math.isfinite(y)):
-                raise InputError("expected finite waypoint coordinates", path=p, line=_line(text_all, pos), field="waypoint")
             wp_t.append(t)
-            wp_xy.append((x, y))
+            wp_xy.append(_waypoint(parts, p, lambda: _line(text_all, pos)))
             continue
         # TYPE_WIFI ssid bssid rssi freq [lastseen]: the SSID may hold tabs, so count from the right
         if len(parts) < 6:
@@ -215,10 +284,25 @@ def parse_trace(path: Path) -> MsTrace:
         if freq is not None:
             freqs[b_low] = freq
     flush()
-    for line in text_all[-400:].split("\n"):
+    return scans, wp_t, wp_xy, freqs, first_t
+
+
+def parse_trace(path: Path) -> MsTrace:
+    """Parse one trace file, validating the rows used for fingerprints."""
+    p = Path(path)
+    data = _read_bytes(p)
+    header = _header(data)
+    fast = _parse_fast(p, data, header)
+    scans: list[Scan] | None = None
+    wifi: WifiRows | None = None
+    if fast is not None:
+        wifi, wp_t, wp_xy, freqs, first_t = fast
+    else:
+        scans, wp_t, wp_xy, freqs, first_t = _parse_rows(p, data.decode("utf-8", errors="replace"), header)
+    for line in data[-1700:].decode("utf-8", errors="replace")[-400:].split("\n"):
         if line.startswith("#") and "endTime:" in line:
             header["endTime"] = line.split("endTime:", 1)[1].strip()
-    if n_lines == 0:
+    if not data:
         raise InputError("empty trace file", path=p)
     start = int(header["startTime"]) if header.get("startTime", "").isdigit() else (first_t or 0)
     end = int(header["endTime"]) if header.get("endTime", "").isdigit() else None
@@ -227,7 +311,7 @@ def parse_trace(path: Path) -> MsTrace:
     return MsTrace(
         name=name, path=p, start_ms=start, end_ms=end, header=header, scans=scans,
         waypoint_times_ms=np.asarray(wp_t, dtype=np.int64)[order],
-        waypoints_xy=np.asarray(wp_xy, dtype=float).reshape(-1, 2)[order], freqs=freqs,
+        waypoints_xy=np.asarray(wp_xy, dtype=float).reshape(-1, 2)[order], freqs=freqs, wifi=wifi,
     )
 
 
@@ -253,54 +337,82 @@ class MsTraceSet:
 
     def to_fingerprints(self, *, fresh_within_s: float | None = 2.0, floor: int = -1, **_: Any) -> FingerprintTable:
         """Every scan with a waypoint-interpolated position; only readings last seen within the window."""
-        rows: list[dict[str, float]] = []
-        pos: list[np.ndarray] = []
-        times: list[float] = []
-        surveys: list[int] = []
-        devices: list[str] = []
-        ssids: dict[str, str] = {}
         dropped = {"outside_waypoints": 0, "no_fresh_reading": 0}
+        ssids: dict[str, str] = {}
+        pos, times, surveys, devices = [], [], [], []
+        cells: list[tuple[np.ndarray, list[str], np.ndarray, np.ndarray]] = []  # (row, names, name idx, dBm)
+        heard: set[str] = set()
+        n = 0
         for k, tr in enumerate(self.traces):
-            if not tr.scans:
+            w = tr.wifi
+            if not w.n_scans:
                 continue
-            st = np.array([s.time for s in tr.scans]) * 1000.0
-            xy = tr.positions_at(st)
-            for s, p in zip(tr.scans, xy):
-                if not np.isfinite(p[0]):
-                    dropped["outside_waypoints"] += 1
-                    continue
-                d = {}
-                for r in s.readings:
-                    if fresh_within_s is not None and r.last_seen is not None and s.time - r.last_seen > fresh_within_s:
-                        continue
-                    d[r.bssid] = r.rssi
-                    if r.ssid:
-                        ssids[r.bssid] = r.ssid
-                if not d:
-                    dropped["no_fresh_reading"] += 1
-                    continue
-                rows.append(d)
-                pos.append(p)
-                times.append(s.time)
-                surveys.append(k)
-                devices.append(s.device)
-        bssids = sorted({b for d in rows for b in d})
-        col = {b: j for j, b in enumerate(bssids)}
-        rssi = np.full((len(rows), len(bssids)), np.nan, dtype=np.float32)
-        for i, d in enumerate(rows):
-            for b, v in d.items():
-                rssi[i, col[b]] = v
-        n = len(rows)
+            xy = tr.positions_at(w.scan_times * 1000.0)
+            inside = np.isfinite(xy[:, 0])
+            dropped["outside_waypoints"] += int((~inside).sum())
+            scan_of = np.repeat(np.arange(w.n_scans), np.diff(w.scan_starts))
+            ok = inside[scan_of]
+            if fresh_within_s is not None:
+                with np.errstate(invalid="ignore"):
+                    ok &= ~(w.scan_times[scan_of] - w.last_seen > fresh_within_s)  # NaN (unknown) stays
+            has = np.bincount(scan_of[ok], minlength=w.n_scans) > 0
+            dropped["no_fresh_reading"] += int((inside & ~has).sum())
+            kept = np.flatnonzero(has)
+            if not len(kept):
+                continue
+            sel = np.flatnonzero(ok)
+            bidx = w.bssid_idx[sel]
+            named = np.asarray([bool(x) for x in w.ssids] + [False], dtype=bool)[w.ssid_idx[sel]]
+            if named.any():
+                ks, vs = _first_last(bidx[named], w.ssid_idx[sel][named])
+                for b_, s_ in zip(ks.tolist(), vs.tolist()):
+                    ssids[w.bssids[b_]] = w.ssids[s_]
+            heard.update(w.bssids[i] for i in np.unique(bidx).tolist())
+            rank = np.cumsum(has) - 1
+            cells.append((n + rank[scan_of[sel]], w.bssids, bidx, w.rssi[sel]))
+            n += len(kept)
+            pos.append(xy[kept])
+            times.append(w.scan_times[kept])
+            surveys.append(np.full(len(kept), k, dtype=np.int64))
+            devices.extend(w.devices[i] for i in kept.tolist())
+        bssids = sorted(heard)
+        col = {b_: j for j, b_ in enumerate(bssids)}
+        rssi = np.full((n, len(bssids)), np.nan, dtype=np.float32)
+        if cells:
+            flat = np.concatenate([r * len(bssids) + np.asarray([col.get(x, -1) for x in names], dtype=np.int64)[bi]
+                                   for r, names, bi, _ in cells])
+            vals = np.concatenate([v for *_, v in cells])
+            last, at = np.unique(flat[::-1], return_index=True)  # a BSSID twice in a scan: the last reading
+            rssi.reshape(-1)[last] = vals[::-1][at]
         positions = np.zeros((n, 3))
         if n:
-            positions[:, :2] = np.asarray(pos)
+            positions[:, :2] = np.concatenate(pos)
         return FingerprintTable(
             bssids=bssids, rssi=rssi, positions=positions,
             floors=np.full(n, floor, dtype=np.int64), buildings=np.full(n, -1, dtype=np.int64),
-            times=np.asarray(times, dtype=float), ids=np.arange(n, dtype=np.int64),
-            survey_ids=np.asarray(surveys, dtype=np.int64), devices=devices, ssids=ssids,
+            times=np.concatenate(times) if times else np.zeros(0), ids=np.arange(n, dtype=np.int64),
+            survey_ids=np.concatenate(surveys) if surveys else np.zeros(0, dtype=np.int64), devices=devices, ssids=ssids,
             meta={"trace_names": [t.name for t in self.traces], "dropped": dropped, "fresh_within_s": fresh_within_s},
         )
+
+
+def _parse_or_none(path: Path) -> MsTrace | None:
+    try:
+        return parse_trace(path)
+    except Exception:  # noqa: BLE001 - the parent re-reads the file and raises the worded error
+        return None
+
+
+def _parse_parallel(files: list[Path], workers: int) -> list[MsTrace | None] | None:
+    """Traces parsed by a pool of forked processes (None when forking is not safe here)."""
+    import multiprocessing
+    import threading
+    from concurrent.futures import ProcessPoolExecutor
+
+    if threading.active_count() > 1 or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        return list(pool.map(_parse_or_none, files, chunksize=4))
 
 
 class MsTraceReader:
@@ -328,13 +440,19 @@ class MsTraceReader:
             raise InputError("no such file or folder", path=p)
         return [p]
 
-    def read(self, path: Path, *, progress: Any = None, **_: Any) -> MsTraceSet:
-        """Parse every trace (``progress(i, n)`` after each), sorted by start time."""
+    def read(self, path: Path, *, progress: Any = None, workers: int = 1, **_: Any) -> MsTraceSet:
+        """Parse every trace (``progress(i, n)`` after each), sorted by start time.
+
+        ``workers > 1`` parses the files in that many forked processes (only from a process with
+        one thread; otherwise, or for a handful of files, it reads them here).
+        """
         p = Path(path)
         files = self.files(p)
         traces = []
+        parsed = _parse_parallel(files, workers) if workers > 1 and len(files) >= 4 else None
         for i, f in enumerate(files):
-            traces.append(parse_trace(f))
+            tr = parsed[i] if parsed is not None else None
+            traces.append(tr if tr is not None else parse_trace(f))  # failures re-read here to word the error
             if progress is not None:
                 progress(i + 1, len(files))
         traces.sort(key=lambda t: (t.start_ms, t.name))

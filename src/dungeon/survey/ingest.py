@@ -6,6 +6,7 @@ so a bad input leaves the data directory exactly as it was.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +18,7 @@ from dungeon.errors import ConfigError, ConflictError, InputError
 from dungeon.fingerprints.store import SiteStore, open_site_for_write, site_path
 from dungeon.recordings.base import FORMATS, get_reader
 from dungeon.survey.assemble import Survey, SurveyOptions, assemble
-from dungeon.types import FingerprintTable
+from dungeon.types import FingerprintTable, Trajectory
 
 #: formats that `dungeon import` turns into fingerprints directly
 IMPORTABLE = ("dungeon-csv", "ms-trace", "uji", "uji-longterm")
@@ -144,15 +145,103 @@ class IngestPlan:
     tz: str
     depth_frames: dict
     warnings: list[str] = field(default_factory=list)
+    trajectory: dict | None = None  # the corrected trajectory used for positions (None: raw ARKit poses)
+
+
+#: a corrected trajectory may move a camera position by at most this much (beyond: another frame)
+MAX_TRAJECTORY_SHIFT_M = 25.0
+
+
+def load_trajectory(path: str | Path) -> tuple[Trajectory, Path, Path | None]:
+    """A corrected trajectory from a `dungeon map` folder or a trajectory.jsonl; (trajectory, file, map dir)."""
+    p = Path(path)
+    if p.is_dir():
+        npz, jl = p / "poses.npz", p / "trajectory.jsonl"
+        if npz.is_file():
+            try:
+                with np.load(npz) as z:
+                    times = np.asarray(z["times_ns"]).astype(np.int64)
+                    m = np.asarray(z["camera_to_world"], dtype=float)
+            except Exception as exc:  # noqa: BLE001 - any unreadable npz is a bad input
+                raise InputError(f"unreadable map poses ({type(exc).__name__}: {exc}); expected times_ns and "
+                                 "camera_to_world (N, 4, 4) as written by `dungeon map`", path=npz) from None
+            if m.ndim != 3 or m.shape[1:] != (4, 4) or len(m) != len(times):
+                raise InputError(f"camera_to_world must be (N, 4, 4) with N = len(times_ns), got {m.shape}",
+                                 path=npz, field="camera_to_world")
+            traj, file = Trajectory(times, m[:, :3, 3].copy(), m[:, :3, :3].copy(), "arkit"), npz
+        elif jl.is_file():
+            traj, file = get_reader("trajectory-jsonl").read(jl), jl
+        else:
+            raise InputError("not a map folder: expected poses.npz or trajectory.jsonl (run `dungeon map`)", path=p)
+        map_dir = p if (p / "cloud.ply").is_file() else None
+    elif p.is_file():
+        traj, file, map_dir = get_reader("trajectory-jsonl").read(p), p, None
+    else:
+        raise InputError("no such trajectory file or map folder", path=p)
+    if len(traj.times_ns) < 2:
+        raise InputError("a trajectory needs at least two poses", path=file)
+    if np.any(np.diff(traj.times_ns) < 0):
+        raise InputError("time goes backwards: expected non-decreasing timestamps", path=file, field="timestamp")
+    if not np.all(np.isfinite(traj.positions)):
+        raise InputError("expected finite positions", path=file, field="location")
+    return traj, file, map_dir
+
+
+def apply_trajectory(rec: Any, traj: Trajectory, path: Path) -> tuple[Any, dict]:
+    """The recording with its camera positions replaced by a corrected trajectory's (same ARKit frame).
+
+    The correction (corrected minus reported position) is interpolated in time onto every camera
+    record and held constant past the trajectory's ends; rotations are taken too when the
+    trajectory has one per record at the same times. Refuses a trajectory that does not cover
+    the recording in time or moves positions by more than :data:`MAX_TRAJECTORY_SHIFT_M`.
+    """
+    t_rec = np.asarray(rec.times_ns, dtype=np.int64)
+    t_tr = np.asarray(traj.times_ns, dtype=np.int64)
+    lo, hi = t_tr[0] - 500_000_000, t_tr[-1] + 500_000_000
+    covered = float(np.mean((t_rec >= lo) & (t_rec <= hi)))
+    if covered < 0.9:
+        raise InputError(
+            f"trajectory covers UTC {t_tr[0] / 1e9:.1f}..{t_tr[-1] / 1e9:.1f} s but the recording "
+            f"{rec.id} runs {t_rec[0] / 1e9:.1f}..{t_rec[-1] / 1e9:.1f} s ({100 * covered:.0f}% overlap): "
+            "expected the trajectory of this recording", path=path, field="timestamp")
+    raw = np.asarray(rec.camera_to_world, dtype=float)
+    ref = t_rec[0]
+    tr_s, rec_s = (t_tr - ref) / 1e9, (t_rec - ref) / 1e9
+    raw_at = np.stack([np.interp(tr_s, rec_s, raw[:, k, 3]) for k in range(3)], 1)
+    delta = np.asarray(traj.positions, float) - raw_at
+    shift = np.stack([np.interp(rec_s, tr_s, delta[:, k]) for k in range(3)], 1)
+    norm = np.linalg.norm(shift, axis=1)
+    if float(np.median(norm)) > MAX_TRAJECTORY_SHIFT_M:
+        raise InputError(
+            f"trajectory moves camera positions by {np.median(norm):.1f} m (median, limit "
+            f"{MAX_TRAJECTORY_SHIFT_M:g} m): expected a corrected trajectory in this recording's own ARKit frame",
+            path=path, field="location")
+    m = raw.copy()
+    m[:, :3, 3] += shift
+    same_times = traj.rotations is not None and len(t_tr) == len(t_rec) and np.array_equal(t_tr, t_rec)
+    if same_times:
+        m[:, :3, :3] = np.asarray(traj.rotations, float)
+    info = {"path": str(Path(path).resolve()), "poses": int(len(t_tr)), "rotations": bool(same_times),
+            "shift_m_median": float(np.median(norm)), "shift_m_max": float(norm.max())}
+    return dataclasses.replace(rec, camera_to_world=m), info
 
 
 def prepare_survey(
     wifi: str | Path, multiscan: str | Path, *, tz: str, options: SurveyOptions | None = None,
-    check_depth: bool = True, progress: Progress | None = None,
+    check_depth: bool = True, progress: Progress | None = None, trajectory: str | Path | None = None,
 ) -> IngestPlan:
-    """Read both recordings, check them, and pair scans with positions (nothing written)."""
+    """Read both recordings, check them, and pair scans with positions (nothing written).
+
+    ``trajectory``: a `dungeon map` folder or a trajectory.jsonl of this recording; its drift-corrected
+    positions replace the reported ARKit poses for the fingerprints.
+    """
     cap = get_reader("wifi-csv").read(Path(wifi), tz=tz)
     rec = get_reader("multiscan").read(Path(multiscan))
+    traj_info = None
+    if trajectory is not None:
+        traj, file, map_dir = load_trajectory(trajectory)
+        rec, traj_info = apply_trajectory(rec, traj, file)
+        traj_info["map_dir"] = None if map_dir is None else str(map_dir.resolve())
     if rec.clock_info.get("method") == "unanchored":
         raise InputError("camera records have no timestamp_unix and the folder name is not a recording id: "
                          "cannot put the camera on UTC", path=rec.jsonl_path, field="timestamp_unix")
@@ -175,13 +264,20 @@ def prepare_survey(
             f"{survey.stats['outside_trajectory']} scans outside the camera time range and "
             f"{survey.stats['refused_gap']} across camera gaps > {survey.stats['max_gap_s']} s got no position"
         )
-    return IngestPlan(survey, Path(wifi), Path(multiscan), rec.id, rec.device, tz, frames, warnings)
+    return IngestPlan(survey, Path(wifi), Path(multiscan), rec.id, rec.device, tz, frames, warnings, traj_info)
 
 
 def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, allow_duplicate: bool = False,
                  name: str | None = None) -> ImportResult:
     """Write a prepared survey: the site's first defines the frame and is published; later ones wait for alignment."""
     s = plan.survey
+    positions = "raw ARKit poses, axes turned z up"
+    extra: dict = {}
+    if plan.trajectory is not None:
+        positions = "drift-corrected trajectory, axes turned z up"
+        extra["trajectory"] = plan.trajectory
+        if plan.trajectory.get("map_dir"):
+            extra["map_dir"] = plan.trajectory["map_dir"]
     with open_site_for_write(data_dir, site) as store:
         with store.transaction():
             first = not store.surveys()
@@ -194,7 +290,7 @@ def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, al
                     "multiscan": str(plan.multiscan_path.resolve()), "wifi": str(plan.wifi_path.resolve()),
                     "recording_id": plan.recording_id, "clock": s.clock.as_dict(), "pairing": s.stats,
                     "exact_second_join": s.baseline, "depth_frames": plan.depth_frames,
-                    "times": "camera clock (UTC s)", "positions": "raw ARKit poses, axes turned z up",
+                    "times": "camera clock (UTC s)", "positions": positions, **extra,
                 },
                 allow_duplicate=allow_duplicate,
             )
@@ -202,7 +298,7 @@ def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, al
             version = store.publish(ids, f"ingest {plan.recording_id}") if first else None
     return ImportResult(site, [sid], len(s.table), len(s.table.bssids), version, frame,
                         {"clock": s.clock.as_dict(), "pairing": s.stats, "exact_second_join": s.baseline,
-                         "warnings": plan.warnings})
+                         "warnings": plan.warnings, "trajectory": plan.trajectory})
 
 
 def site_info(data_dir: str | Path | None, site: str, *, version: int | None = None, top_aps: int | None = None) -> dict:
