@@ -188,6 +188,7 @@ class KNNLocalizer:
                               field="k")
         rssi = table.rssi[np.ix_(rows, np.flatnonzero(keep_cols))]
         self.vocabulary_ = ApVocabulary(np.asarray(table.bssids)[keep_cols])
+        self.colmap_cache_ = None
         X = self.transform_.apply(rssi)  # (N, A) float64, 0 = not heard
         self.X_ = X
         self.rowpow_ = _pow(X, self.p).sum(axis=1)
@@ -264,16 +265,32 @@ class KNNLocalizer:
         return cols, vals
 
     def _encode_table(self, table: FingerprintTable) -> QueryBatch:
-        """Each row of a table as (columns, shifted values) in this vocabulary."""
-        check_table_rssi(table, "query table")
-        cols = self.vocabulary_.columns_of(table.bssids)
-        known = cols >= 0
-        r = table.rssi[:, known]
-        v = self.transform_.apply(r)
-        cmap = cols[known]
-        r_idx, c_idx = np.nonzero(v)
-        counts = np.bincount(r_idx, minlength=len(v))
-        return QueryBatch(np.concatenate([[0], np.cumsum(counts)]), cmap[c_idx], v[r_idx, c_idx])
+        """Each row of a table as (columns, shifted values) in this vocabulary.
+
+        One pass finds the heard cells; validation and the transform run on those values only.
+        """
+        R = table.rssi
+        r_idx, c_idx = np.nonzero(~np.isnan(R))
+        x = R[r_idx, c_idx].astype(np.float64)
+        if len(x) and not (x.min() >= RSSI_MIN and x.max() <= RSSI_MAX):
+            check_table_rssi(table, "query table")  # raises, naming the first bad cell
+        cache = getattr(self, "colmap_cache_", None)  # the same header again (batches of one file)
+        if cache is not None and cache[0] == table.bssids:
+            cols = cache[1]
+        else:
+            cols = self.vocabulary_.columns_of(table.bssids)
+            self.colmap_cache_ = (list(table.bssids), cols)
+        cmap = cols[c_idx]
+        keep = cmap >= 0
+        v = self.transform_.apply_heard(x[keep])
+        r_idx, cmap = r_idx[keep], cmap[keep]
+        nz = v != 0
+        if not nz.all():
+            v, r_idx, cmap = v[nz], r_idx[nz], cmap[nz]
+        counts = np.bincount(r_idx, minlength=len(R))
+        indptr = np.zeros(len(R) + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        return QueryBatch(indptr, cmap, v)
 
     def _encode_many(self, scans: Any) -> QueryBatch:
         if isinstance(scans, FingerprintTable):

@@ -3,6 +3,11 @@
 Tab-separated ``<unix ms>\\t<TYPE>\\t...`` rows after ``#`` header lines. A WiFi scan is the group
 of ``TYPE_WIFI`` rows sharing one timestamp; ``TYPE_WAYPOINT`` rows are sparse ground truth (floor
 image metres). IMU rows are parsed on demand (``trace.imu``) so fingerprint imports stay fast.
+
+Reading is bulk: each file is inflated once and its WiFi rows are parsed with numpy into compact
+arrays (:class:`~dungeon.recordings.ms_rows.WifiRows`); ``Scan`` objects are built only when asked
+for. Files the bulk parser is unsure of (odd or invalid rows) are parsed row by row, which words
+the errors; both give the same result.
 """
 
 from __future__ import annotations
@@ -38,11 +43,26 @@ def _line(text: str, pos: int) -> int:
     return text.count("\n", 0, pos) + 1
 
 
+try:  # ISA-L inflates about twice as fast as zlib; the standard module words any error
+    from isal import igzip as _igzip
+except ImportError:  # pragma: no cover - isal is a dependency; plain gzip gives the same bytes
+    _igzip = None
+
+
+def _gunzip(raw: bytes) -> bytes:
+    if _igzip is not None:
+        try:
+            return _igzip.decompress(raw)
+        except Exception:  # noqa: BLE001 - re-raised below by the standard module, worded as usual
+            pass
+    return gzip.decompress(raw)
+
+
 def _read_bytes(path: Path) -> bytes:
     """The (decompressed) bytes of a trace."""
     try:
         if path.name.endswith(".gz"):
-            return gzip.decompress(path.read_bytes())
+            return _gunzip(path.read_bytes())
         return path.read_bytes()
     except (EOFError, gzip.BadGzipFile, zlib.error) as exc:
         raise InputError(f"cannot read the gzip stream ({exc}): truncated or not gzip", path=path) from None

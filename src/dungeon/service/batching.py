@@ -2,8 +2,11 @@
 
 Each request queues its scan and awaits a future; the first one schedules a flush with
 ``loop.call_soon``, so every request that is already runnable in the same event-loop turn joins
-the batch. An idle server answers a lone request at once (batch of one, no added wait); under
-load the k-NN runs as a matrix product over the batch, several times cheaper per scan.
+the batch. An idle server answers a lone request at once (batch of one, no added wait). Each scan
+of a batch goes through the localizer's single-query path (``one``): for request-sized batches it
+is cheaper per scan than the matrix-product batch path (measured: ~90 vs ~290 us per scan for the
+best configuration on Equad-01 under load), and gives the same answers; ``many`` is kept for callers
+that want the batch path.
 """
 
 from __future__ import annotations
@@ -47,7 +50,10 @@ class MicroBatcher:
         self.batches += 1
         self.scans += len(live)
         try:
-            ests: list[Any] = [self.one(live[0][0])] if len(live) == 1 else list(self.many([s for s, _ in live]))
+            # the single-query path costs less per scan than the batch path for the small batches
+            # a server sees (tens of scans: the batch path's setup and per-Estimate packing dominate)
+            one = self.one
+            ests: list[Any] = [one(s) for s, _ in live]
         except Exception as exc:  # noqa: BLE001 - handed to every waiting request
             for _, f in live:
                 if not f.done():

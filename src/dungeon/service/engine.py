@@ -61,8 +61,10 @@ class SiteEngine:
         return await self.batcher.locate(scan)
 
     def locate_many(self, scans: Sequence[Mapping[str, float]]) -> list[Estimate]:
-        """Answers for many scans (the localizer's batch path)."""
-        return list(self.localizer.predict(list(scans)))
+        """Answers for many scans (the single-query fast path per scan: the same answers as the
+        localizer's batch path, and cheaper per scan for request-sized batches)."""
+        one = self.localizer.predict_one
+        return [one(s) for s in scans]
 
     def plan(self, floor: int) -> fp.FloorPlan:
         """The floor plan for ``floor`` (the site's own, else rendered from the fingerprints)."""

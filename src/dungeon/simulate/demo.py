@@ -332,18 +332,18 @@ def default_map_config(workers: int | None = None) -> Any:
     return with_overrides(MapConfig(), voxel_m=0.1, cloud_voxel_m=0.1, site_voxel_m=0.1, workers=workers)
 
 
-def default_align_params(min_fitness: float = 0.3, max_wifi_residual_m: float = 20.0) -> Any:
-    """Demo alignment settings: the library's, but accepting fitness >= 0.3 and WiFi residuals <= 20 m.
+def default_align_params(min_fitness: float = 0.3) -> Any:
+    """Demo alignment settings: the library's, but accepting ICP fitness >= 0.3.
 
     A 2-minute test walk in the 100 m x 80 m floor leaves parts of its cloud outside the 8-minute
-    survey's, so a right alignment scores ICP fitness 0.3-0.5 (measured: 1 deg / 0.9 m off at
-    0.46); by day 10 the radio has changed so much that k-NN places the day's fingerprints
-    ~12 m (median) from the aligned ones even when the alignment is right. The ambiguity check
-    still refuses mirror images, and the demo prints the error against the truth.
+    survey's, so a right alignment scores fitness 0.3-0.5 (measured: 1 deg / 0.9 m off at 0.46).
+    The WiFi-residual limit stays at 10 m: by day 10 the radio has changed so much that the WiFi
+    vote is unreliable (with a 20 m limit it picked a corridor-shifted alignment, 12.6 m off), so
+    day 10 is refused and scored against the true positions instead.
     """
     from dungeon.mapping.align import AlignParams
 
-    return AlignParams(min_fitness=min_fitness, max_wifi_residual_m=max_wifi_residual_m)
+    return AlignParams(min_fitness=min_fitness)
 
 
 def run_demo(
