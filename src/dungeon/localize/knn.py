@@ -434,9 +434,9 @@ class KNNLocalizer:
                     ex = exclude(i)
                     if ex is not None:
                         D[j, ex] = np.inf
-            r = _topk(D, k)
+            r, dv = _topk_values(D, k)
             rows[blk] = r
-            dist[blk] = _root(np.take_along_axis(D, r, axis=1).astype(np.float64, copy=False), self.p)
+            dist[blk] = _root(dv.astype(np.float64, copy=False), self.p)
         return Neighbours(rows, dist, aps)
 
     def _generic_blocks(self, enc: QueryBatch, known: np.ndarray, backend: str):  # noqa: ANN202
@@ -724,7 +724,39 @@ def _topk(D: np.ndarray, k: int) -> np.ndarray:
         return np.argmin(D, axis=1)[:, None]
     if k >= N:
         return np.argsort(D, axis=1, kind="stable")[:, :k]
-    kth = np.partition(D, k - 1, axis=1)[:, k - 1]
+    # k candidates per row; exact unless another entry ties with the k-th value (then redo the row)
+    part = np.argpartition(D, k - 1, axis=1)[:, :k]
+    pv = np.take_along_axis(D, part, axis=1)
+    kth = pv.max(axis=1)
+    ties = np.flatnonzero(np.count_nonzero(D <= kth[:, None], axis=1) > k)
+    out = np.take_along_axis(part, np.lexsort((part, pv), axis=1), axis=1).astype(np.int64)
+    if len(ties):
+        out[ties] = _topk_exact(D[ties], k, kth[ties])
+    return out
+
+
+def _topk_values(D: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_topk` and the values; small k by repeated argmin (first index wins ties, so the
+    order is exactly (value, index)); overwrites the selected entries of ``D`` with inf."""
+    n, N = D.shape
+    if k > 8 or k >= N:
+        r = _topk(D, k)
+        return r, np.take_along_axis(D, r, axis=1)
+    rows = np.empty((n, k), dtype=np.int64)
+    vals = np.empty((n, k), dtype=D.dtype)
+    ar = np.arange(n)
+    for j in range(k):
+        i = D.argmin(axis=1)
+        rows[:, j] = i
+        vals[:, j] = D[ar, i]
+        if j + 1 < k:
+            D[ar, i] = np.inf
+    return rows, vals
+
+
+def _topk_exact(D: np.ndarray, k: int, kth: np.ndarray) -> np.ndarray:
+    """:func:`_topk` for rows whose k-th value ``kth`` is known, via every entry up to it."""
+    n = len(D)
     rr, cc = np.nonzero(D <= kth[:, None])  # row-major: columns ascending within a row
     order = np.lexsort((cc, D[rr, cc], rr))  # by row, then distance, then column (ties first)
     rr, cc = rr[order], cc[order]

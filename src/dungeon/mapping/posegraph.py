@@ -68,6 +68,8 @@ class GraphConfig:
     agree_deg: float = 1.0
     agree_step_m: float = 0.05
     agree_step_deg: float = 0.5
+    robust_prune: bool = True  # Open3D line-process pass (uncertain loop edges) to prune aliases
+    robust_odometry_scale: float = 0.04  # odometry information scale in that pass (sigmas x5)
 
 
 @dataclass
@@ -525,6 +527,35 @@ def consistent_set(loops: list[PairResult], references: list[np.ndarray], odo_co
     return sorted(members)
 
 
+def robust_prune(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
+                 loops: list[PairResult], cfg: GraphConfig) -> set[int]:
+    """Indices of the loops Open3D's robust optimization keeps (loop edges uncertain, line process).
+
+    Odometry is softened (``robust_odometry_scale``) so that a large but real drift is not
+    mistaken for an alias; aliases still cannot all be satisfied together and get pruned.
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    g = reg.PoseGraph()
+    for r in references:
+        g.nodes.append(reg.PoseGraphNode(np.asarray(r, float)))
+    for i, j, info in odometry:
+        meas = invert(references[j]) @ references[i]
+        g.edges.append(reg.PoseGraphEdge(i, j, meas, info * cfg.robust_odometry_scale, uncertain=False))
+    for lp in loops:
+        g.edges.append(reg.PoseGraphEdge(lp.source, lp.target, np.asarray(lp.transformation),
+                                         loop_information(lp, cfg), uncertain=True))
+    opt = reg.GlobalOptimizationOption(
+        max_correspondence_distance=cfg.icp_distances_m[-1], edge_prune_threshold=cfg.edge_prune_threshold,
+        preference_loop_closure=cfg.preference_loop_closure, reference_node=0)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        reg.global_optimization(g, reg.GlobalOptimizationLevenbergMarquardt(),
+                                reg.GlobalOptimizationConvergenceCriteria(), opt)
+    kept = {(e.source_node_id, e.target_node_id) for e in g.edges if e.uncertain}
+    return {k for k, lp in enumerate(loops) if (lp.source, lp.target) in kept}
+
+
 def _loop_chi2(lp: PairResult, poses: list[np.ndarray], info: np.ndarray) -> float:
     v = rotvec_error(invert(np.asarray(lp.transformation)) @ invert(poses[lp.target]) @ poses[lp.source])
     return float(max(v @ info @ v, 0.0))
@@ -540,6 +571,8 @@ def optimize(references: list[np.ndarray], odometry: list[tuple[int, int, np.nda
        (``consistency_chi2``) is kept; aliases disagree with the loops of the same revisit;
     3. one batch solve, then the worst loop left violated beyond ``residual_chi2`` (or an
        odometry edge bent beyond ``max_odometry_sigmas``) is dropped and the graph re-solved;
+    2b. Open3D's robust optimization (loop edges uncertain) prunes loops that the others and
+       the softened odometry cannot reconcile (ignored when it would prune every loop);
     4. if the reported poses already satisfy the kept loops within their noise (mean chi2 per
        loop below ``keep_raw_chi2``), the correction is noise: the reported poses are returned.
     Rejected loops get ``accepted = False`` and a ``reason``. Returns fragment-to-world poses and counts.
@@ -565,6 +598,16 @@ def optimize(references: list[np.ndarray], odometry: list[tuple[int, int, np.nda
             lp.reason = "disagrees with the other loops (cycle not closed)"
     stats = {"nodes": len(refs), "odometry_edges": len(odometry), "loop_edges": len(cands),
              "loops_after_prior": len(gated), "loops_consistent": len(kept), "solves": 0}
+    if cfg.robust_prune and kept:
+        alive = robust_prune(refs, odometry, kept, cfg)
+        # pruning every loop means the drift exceeds the model, not that all loops are aliases
+        if alive:
+            for k, lp in enumerate(kept):
+                if k not in alive:
+                    lp.accepted = False
+                    lp.reason = "pruned by the robust (line-process) optimization"
+            kept = [lp for k, lp in enumerate(kept) if k in alive]
+    stats["loops_robust"] = len(kept)
     poses = refs
     while kept:
         infos = [loop_information(lp, cfg) for lp in kept]
