@@ -57,7 +57,7 @@ def write_report(out_dir: str | Path, rows: Sequence[dict[str, Any]],
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from dungeon.cli.common import _clean
+    from dungeon.jsonutil import to_jsonable as _clean
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
