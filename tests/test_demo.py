@@ -14,6 +14,31 @@ from dungeon.cli import main
 SMALL = {"width": 30.0, "depth": 20.0, "corridors_x": 1, "corridors_y": 2}
 
 
+def _direct_means(scenario: Path, days) -> dict:
+    """Mean 3-D error of each demo localizer, day N's truth/scans.npz against day 0's (true positions)."""
+    from dungeon.localize.knn import best_localizer, paper_localizer
+    from dungeon.types import FingerprintTable
+
+    def load(d):
+        z = np.load(scenario / f"day{d:02d}" / "truth" / "scans.npz")
+        return [str(b) for b in z["bssids"]], np.asarray(z["rssi"], float), np.asarray(z["pos_building"], float)
+
+    b0, r0, p0 = load(0)
+    n = len(p0)
+    db = FingerprintTable(bssids=b0, rssi=r0.astype(np.float32), positions=p0, floors=np.full(n, -1),
+                          buildings=np.full(n, -1), times=np.zeros(n), ids=np.arange(n))
+    out = {}
+    for d in days:
+        b, r, p = load(d)
+        scans = [{bb: v for bb, v in zip(b, row) if np.isfinite(v)} for row in r]
+        out[d] = {}
+        for name, loc in (("paper 1-NN", paper_localizer()), ("best", best_localizer())):
+            est = loc.fit(db).predict(scans)
+            pos = np.array([e.position if e.known else (np.nan,) * 3 for e in est], float)
+            out[d][name] = float(np.nanmean(np.linalg.norm(pos - p, axis=1)))
+    return out
+
+
 def test_demo_wifi_only_path(tmp_path: Path):
     from dungeon.simulate.demo import REF_TRUTH, run_demo
 
@@ -32,6 +57,14 @@ def test_demo_wifi_only_path(tmp_path: Path):
         assert np.isfinite(s["mean_3d"])
     # a WiFi fingerprint map works at all: far better than the floor's size on day 1
     assert t1[1]["paper 1-NN"]["median_3d"] < 10.0
+    # the demo's scoring (ingest, store, frames, truth matching) agrees with localizing the day's
+    # simulated scans against day 0's directly, true positions on both sides (building frame); means,
+    # since with ~15 queries the median moves by metres with the few scans the ingest drops
+    direct = _direct_means(Path(res["work"]) / "scenario", (1, 10))
+    for day in (1, 10):
+        for name in ("paper 1-NN", "best"):
+            got, ref = t1[day][name]["mean_3d"], direct[day][name]
+            assert got <= 1.5 * ref + 2.0 and ref <= 1.5 * got + 2.0, (day, name, got, ref)
     assert Path(res["report"]).is_dir() and any(Path(res["report"]).iterdir())
 
 
@@ -59,6 +92,10 @@ def test_demo_maps_and_aligns(tmp_path: Path):
         s = t1[name]
         assert s["n"] > 20 and s["min_3d"] <= s["median_3d"] <= s["max_3d"]
         assert s["median_3d"] < 10.0  # a WiFi map works: far below the floor's 30 m size
+    direct = _direct_means(Path(res["work"]) / "scenario", (1,))[1]
+    for name in ("paper 1-NN", "best", "paper 1-NN vs true pos.", "best vs true pos."):
+        got, ref = t1[name]["mean_3d"], direct[name.removesuffix(" vs true pos.")]
+        assert got <= 1.5 * ref + 2.0 and ref <= 1.5 * got + 2.0, (name, got, ref)
     with SiteStore.open(Path(res["data_dir"]), SITE, readonly=True) as store:
         surveys = {s["id"]: s for s in store.surveys()}
         s0 = surveys[min(surveys)]
