@@ -5,13 +5,16 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any, Optional
 
 import click
 import typer
 from rich.console import Console
 
 from dungeon.errors import DungeonError
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
 
 console = Console(stderr=True)
 out = Console()
@@ -53,6 +56,47 @@ def _clean(obj: Any) -> Any:
     from dungeon.jsonutil import to_jsonable
 
     return to_jsonable(obj)
+
+
+def progress_bars() -> "Progress":
+    """A transient Rich progress display on stderr (description, bar, n/m, elapsed)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        console=console, transient=True,
+    )
+
+
+class ProgressCallback:
+    """Adapter from library progress callbacks ``(what, done, total)`` to Rich tasks.
+
+    ``cumulative``: ``done`` is the count so far (else an increment).
+    """
+
+    def __init__(self, progress: "Progress", *, cumulative: bool = True) -> None:
+        self.p = progress
+        self.cumulative = cumulative
+        self.tasks: dict[str, int] = {}
+
+    def __call__(self, what: str, done: int, total: int) -> None:
+        if what not in self.tasks:
+            self.tasks[what] = self.p.add_task(what, total=total)
+            if self.cumulative:
+                self.p.update(self.tasks[what], completed=done)
+        elif not self.cumulative:
+            self.p.advance(self.tasks[what], done)
+        elif done % 50 == 0 or done >= total:
+            self.p.update(self.tasks[what], completed=done, total=total)
+
+
+def fmt_value(v: object, nd: int = 2) -> str:
+    """A table cell: '-' for None, floats to ``nd`` decimals."""
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{nd}f}"
+    return str(v)
 
 
 def optional_path(value: Optional[str]) -> Optional[Path]:

@@ -11,7 +11,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from dungeon.cli.common import DataDirOpt, JsonOpt, SiteOpt, console, out, print_json
+from dungeon.cli.common import DataDirOpt, JsonOpt, SiteOpt, console, out, print_json, fmt_value
 
 
 def _run_folder(base: Path) -> Path:
@@ -38,14 +38,6 @@ def d_config(cfg: object) -> dict:
     from dataclasses import asdict
 
     return asdict(cfg)
-
-
-def _fmt(v: object, nd: int = 2) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{nd}f}"
-    return str(v)
 
 
 def health(
@@ -77,8 +69,8 @@ def health(
     s = rep.summary
     out.print(f"[bold]Site {site}[/]: {s['mode']} against version {s.get('version')}"
               + (f", survey {s['survey']}" if "survey" in s else "")
-              + f" — {s['scans']} scans, median {_fmt(s['median_m'])} m, p75 {_fmt(s['p75_m'])} m,"
-              f" floor hit {_fmt(s['floor_hit_rate'], 3)}")
+              + f" — {s['scans']} scans, median {fmt_value(s['median_m'])} m, p75 {fmt_value(s['p75_m'])} m,"
+              f" floor hit {fmt_value(s['floor_hit_rate'], 3)}")
     ch = rep.changed_aps()
     t = Table(title=f"Changed access points ({len(ch)})")
     t.add_column("BSSID", no_wrap=True, min_width=17)
@@ -87,8 +79,8 @@ def health(
     for c in ("pairs", "both", "shift dB", "old dBm", "new dBm"):
         t.add_column(c, justify="right")
     for a in ch[:50]:
-        t.add_row(a.bssid, a.ssid, a.status, str(a.pairs), str(a.both), _fmt(a.shift_db, 1),
-                  _fmt(a.old_mean_dbm, 1), _fmt(a.new_mean_dbm, 1))
+        t.add_row(a.bssid, a.ssid, a.status, str(a.pairs), str(a.both), fmt_value(a.shift_db, 1),
+                  fmt_value(a.old_mean_dbm, 1), fmt_value(a.new_mean_dbm, 1))
     out.print(t)
     t = Table(title="Areas to re-survey first")
     t.add_column("rank", justify="right")
@@ -96,7 +88,7 @@ def health(
     for c in ("scans", "expected m", "p75 m", "age days"):
         t.add_column(c, justify="right")
     for a in rep.ranked_areas()[:top]:
-        t.add_row(str(a.rank), a.label, str(a.scans), _fmt(a.expected_m), _fmt(a.p75_m), _fmt(a.age_days, 1))
+        t.add_row(str(a.rank), a.label, str(a.scans), fmt_value(a.expected_m), fmt_value(a.p75_m), fmt_value(a.age_days, 1))
     out.print(t)
     console.print(f"report: {folder}")
 
@@ -220,7 +212,7 @@ def versions(site: str = SiteOpt, data_dir: Optional[str] = DataDirOpt, as_json:
     for c in ("id", "current", "parent", "created (UTC)", "fingerprints", "note"):
         t.add_column(c)
     for v in vs:
-        t.add_row(str(v["id"]), "*" if v["current"] else "", _fmt(v["parent_id"]),
+        t.add_row(str(v["id"]), "*" if v["current"] else "", fmt_value(v["parent_id"]),
                   time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(v["created_at"])), str(v["fingerprints"]), v["note"])
     out.print(t)
 

@@ -8,46 +8,16 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from dungeon.cli.common import DataDirOpt, JsonOpt, SiteOpt, console, out, print_json
+from dungeon.cli.common import DataDirOpt, JsonOpt, SiteOpt, console, out, print_json, ProgressCallback, fmt_value, progress_bars
 from dungeon.errors import ConfigError
-
-
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        console=console, transient=True,
-    )
-
-
-class _Bars:
-    """Adapter from library progress callbacks (what, done, total) to Rich tasks."""
-
-    def __init__(self, progress: Progress) -> None:
-        self.p = progress
-        self.tasks: dict[str, int] = {}
-
-    def __call__(self, what: str, done: int, total: int) -> None:
-        if what not in self.tasks:
-            self.tasks[what] = self.p.add_task(what, total=total)
-        if done % 50 == 0 or done >= total:
-            self.p.update(self.tasks[what], completed=done, total=total)
 
 
 def _utc(t: Optional[float]) -> str:
     if t is None:
         return ""
     return datetime.fromtimestamp(t, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
-
-
-def _fmt(v: object, nd: int = 2) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{nd}f}"
-    return str(v)
 
 
 def register(app: typer.Typer) -> None:
@@ -86,8 +56,8 @@ def register(app: typer.Typer) -> None:
         t0 = time.perf_counter()
         opts = SurveyOptions(clock_offset_s=clock_offset, window_s=window, max_gap_s=max_gap, ssids=ssid or None,
                              offset_search_s=offset_search)
-        with _progress() as p:
-            plan = prepare_survey(wifi, multiscan, tz=tz, options=opts, check_depth=check_depth, progress=_Bars(p),
+        with progress_bars() as p:
+            plan = prepare_survey(wifi, multiscan, tz=tz, options=opts, check_depth=check_depth, progress=ProgressCallback(p),
                                   trajectory=map_dir if map_dir is not None else trajectory)
         res = store_survey(plan, data_dir, site, allow_duplicate=allow_duplicate, name=name)
         d = res.as_dict() | {"seconds": time.perf_counter() - t0}
@@ -101,10 +71,10 @@ def register(app: typer.Typer) -> None:
         t.add_column("original exact-second join", justify="right")
         t.add_row("rows / scans", f"{st['paired']} of {st['windows']} windows ({st['fresh_scans']} fresh scans)",
                   f"{bl['rows_joined']} of {bl['ticks']} ticks")
-        t.add_row("pairing error median (s)", _fmt(st["bound_s_median"]), _fmt(bl["error_s_median"]))
-        t.add_row("pairing error max (s)", _fmt(st["bound_s_max"]), _fmt(bl["error_s_max"]))
-        t.add_row("pairing error median (m)", _fmt(st["bound_m_median"]), _fmt(bl["error_m_median"]))
-        t.add_row("pairing error max (m)", _fmt(st["bound_m_max"]), _fmt(bl["error_m_max"]))
+        t.add_row("pairing error median (s)", fmt_value(st["bound_s_median"]), fmt_value(bl["error_s_median"]))
+        t.add_row("pairing error max (s)", fmt_value(st["bound_s_max"]), fmt_value(bl["error_s_max"]))
+        t.add_row("pairing error median (m)", fmt_value(st["bound_m_median"]), fmt_value(bl["error_m_median"]))
+        t.add_row("pairing error max (m)", fmt_value(st["bound_m_max"]), fmt_value(bl["error_m_max"]))
         out.print(t)
         tr = res.stats.get("trajectory")
         if tr:
@@ -112,7 +82,7 @@ def register(app: typer.Typer) -> None:
                       f"{tr['shift_m_max']:.2f} m max from the reported poses)", highlight=False)
         for w in res.stats.get("warnings", []):
             console.print(f"[yellow]warning:[/] {w}", highlight=False)
-        out.print(f"clock offset {ck['offset_s']:+.2f} s ({ck['method']}, +-{_fmt(ck['uncertainty_s'])} s){' ' + ck['note'] if ck['note'] else ''}")
+        out.print(f"clock offset {ck['offset_s']:+.2f} s ({ck['method']}, +-{fmt_value(ck['uncertainty_s'])} s){' ' + ck['note'] if ck['note'] else ''}")
         out.print(f"{res.fingerprints} fingerprints, {res.access_points} access points; "
                   f"{st['outside_trajectory']} windows outside the camera range, {st['refused_gap']} across gaps")
         if res.version is None:
@@ -139,9 +109,9 @@ def register(app: typer.Typer) -> None:
         t0 = time.perf_counter()
         f = fmt or guess_format(path)
         opts = {"fresh_within_s": fresh_within} if f == "ms-trace" else {}
-        with _progress() as p:
+        with progress_bars() as p:
             res = import_table(path, f, data_dir, site, tz=tz, allow_duplicate=allow_duplicate, name=name,
-                               progress=_Bars(p), **opts)
+                               progress=ProgressCallback(p), **opts)
         d = res.as_dict() | {"seconds": time.perf_counter() - t0}
         if json_out:
             print_json(d)

@@ -7,32 +7,10 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from dungeon.cli.common import JsonOpt, console, out, print_json
+from dungeon.cli.common import JsonOpt, console, out, print_json, ProgressCallback, progress_bars
 from dungeon.errors import ConfigError
-
-
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        console=console, transient=True,
-    )
-
-
-class _Bars:
-    """Library progress callbacks (what, done, total) -> Rich tasks (done counts increments)."""
-
-    def __init__(self, progress: Progress) -> None:
-        self.p = progress
-        self.tasks: dict[str, int] = {}
-
-    def __call__(self, what: str, done: int, total: int) -> None:
-        if what not in self.tasks:
-            self.tasks[what] = self.p.add_task(what, total=total)
-        else:
-            self.p.advance(self.tasks[what], done)
 
 
 def parse_days(text: str) -> list[int]:
@@ -76,11 +54,11 @@ def register(app: typer.Typer) -> None:
 
         day_list = parse_days(days)
         t0 = time.perf_counter()
-        with _progress() as p:
+        with progress_bars() as p:
             sc = simulate_scenario(
                 out_dir, seed=seed, days=day_list, minutes=minutes, test_minutes=test_minutes,
                 building={"width": width, "depth": depth, "floors": floors, "symmetric": symmetric},
-                walk={"fps": fps, "floors": tuple(range(floors))}, tz=tz, full_width=not short_rows, progress=_Bars(p),
+                walk={"fps": fps, "floors": tuple(range(floors))}, tz=tz, full_width=not short_rows, progress=ProgressCallback(p, cumulative=False),
             )
         secs = time.perf_counter() - t0
         rows = [
