@@ -173,11 +173,17 @@ def test_uji_reference_1nn_and_best(uji) -> None:
     dict(k=5, weights="distance", transform="exponential", alpha=30, restrict_to_vote=True,
          drop_empty_rows=True),
     dict(k=3, p=1.0, transform="powed"),
+    dict(k=5, weights="distance", transform="exponential", alpha=30, restrict_to_vote=True,
+         drop_empty_rows=True, cluster_radius=6.0),
+    dict(k=7, cluster_radius=4.0, fill=-105),
 ])
-def test_single_query_path_equals_batch(small, params) -> None:
+@pytest.mark.parametrize("backend", ["sparse", "blas", "brute"])
+def test_single_query_path_equals_batch(small, params, backend) -> None:
     train, test = small
+    if backend == "blas" and params.get("p", 2.0) != 2:
+        pytest.skip("blas needs p = 2")
     loc = KNNLocalizer(**params).fit(train)
-    batch = loc.predict(test)
+    batch = loc.predict(test, backend=backend)
     scans = test.scans()
     for i in range(0, len(scans), 5):
         one = loc.predict_one(scans[i])
@@ -189,3 +195,41 @@ def test_single_query_path_equals_batch(small, params) -> None:
         np.testing.assert_allclose([n.weight for n in one.neighbours], [n.weight for n in b.neighbours])
         assert one.uncertainty_m == pytest.approx(b.uncertainty_m, rel=1e-9)
         assert one.uncertainty_m > 0
+
+
+def test_cluster_radius_averages_the_heaviest_cluster() -> None:
+    """Three neighbours near x = 0 outweigh two far ones, even when a far one is signal-nearest."""
+    rssi = [[-40, np.nan], [-41, np.nan], [-42, np.nan], [-43, np.nan], [-44, np.nan], [np.nan, -40]]
+    pos = [[30, 0, 0], [0, 0, 0], [1, 0, 0], [31, 0, 0], [2, 0, 0], [90, 90, 0]]
+    t = table(rssi, pos)
+    q = {"aa:00:00:00:00:00": -40}
+    plain = KNNLocalizer(k=5, calibrate=False).fit(t).predict_one(q)
+    np.testing.assert_allclose(plain.position, [64 / 5, 0, 0])  # the middle of nowhere
+    for be in ("sparse", "blas", "brute"):
+        loc = KNNLocalizer(k=5, cluster_radius=5.0, calibrate=False).fit(t)
+        one = loc.predict_one(q)
+        np.testing.assert_allclose(one.position, [1, 0, 0])  # mean of rows 1, 2, 4
+        np.testing.assert_allclose(loc.predict([q], backend=be)[0].position, [1, 0, 0])
+    # a radius covering everything is the plain average
+    wide = KNNLocalizer(k=5, cluster_radius=100.0, calibrate=False).fit(t).predict_one(q)
+    np.testing.assert_allclose(wide.position, plain.position)
+    for bad in (0, -1.0, float("nan"), "5"):
+        with pytest.raises(ConfigError):
+            KNNLocalizer(k=5, cluster_radius=bad).fit(t)
+
+
+def test_queries_with_every_row_excluded_are_unknown() -> None:
+    import warnings
+
+    t = table([[-40, np.nan], [-50, -60], [np.nan, -60]], [[0, 0, 0], [5, 0, 0], [9, 0, 0]])
+    loc = KNNLocalizer(k=2, weights="distance", calibrate=False).fit(t)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        a = loc.predict_arrays([{"aa:00:00:00:00:00": -40}, {"aa:00:00:00:00:00": -40}],
+                               exclude=lambda i: np.ones(3, bool) if i == 0 else None)
+    assert a["known"].tolist() == [False, True]
+    assert np.isnan(a["positions"][0]).all() and np.isfinite(a["positions"][1]).all()
+    # uniform weights: an excluded neighbour does not enter the average
+    u = KNNLocalizer(k=2, calibrate=False).fit(t).predict_arrays(
+        [{"aa:00:00:00:00:00": -40}], exclude=lambda i: np.array([False, True, True]))
+    np.testing.assert_allclose(u["positions"][0], [0, 0, 0])

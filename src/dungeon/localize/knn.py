@@ -105,6 +105,7 @@ class KNNLocalizer:
         beta: float = math.e,
         drop_empty_rows: bool = False,
         restrict_to_vote: bool = False,
+        cluster_radius: float | None = None,
         backend: str = "auto",
         calibrate: bool = True,
         coverage: float = 0.68,
@@ -119,6 +120,7 @@ class KNNLocalizer:
         self.beta = beta
         self.drop_empty_rows = drop_empty_rows
         self.restrict_to_vote = restrict_to_vote
+        self.cluster_radius = cluster_radius
         self.backend = backend
         self.calibrate = calibrate
         self.coverage = coverage
@@ -129,7 +131,7 @@ class KNNLocalizer:
         """The constructor parameters."""
         return {n: getattr(self, n) for n in (
             "k", "p", "weights", "fill", "transform", "alpha", "beta", "drop_empty_rows",
-            "restrict_to_vote", "backend", "calibrate", "coverage", "calibration_leave_out_s")}
+            "restrict_to_vote", "cluster_radius", "backend", "calibrate", "coverage", "calibration_leave_out_s")}
 
     def set_params(self, **params: Any) -> "KNNLocalizer":
         """Change parameters (refit afterwards)."""
@@ -149,6 +151,8 @@ class KNNLocalizer:
             parts.append("drop-empty")
         if self.restrict_to_vote:
             parts.append("vote-restricted")
+        if self.cluster_radius is not None:
+            parts.append(f"cluster {self.cluster_radius:g} m")
         return " ".join(parts)
 
     def _check_params(self) -> None:
@@ -164,6 +168,10 @@ class KNNLocalizer:
                               field="backend")
         if self.backend == "blas" and self.p != 2:
             raise ConfigError("backend 'blas' needs p = 2", field="backend")
+        r = self.cluster_radius
+        if r is not None and not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
+            raise ConfigError(f"cluster_radius={r!r}: expected a radius > 0 in metres, or None",
+                              field="cluster_radius")
         if not 0 < self.coverage < 1:
             raise ConfigError(f"coverage={self.coverage!r}: expected a probability in (0, 1)",
                               field="coverage")
@@ -512,9 +520,16 @@ class KNNLocalizer:
         pos = np.full((n, 3), np.nan)
         floors = np.full(n, -1, dtype=np.int64)
         blds = np.full(n, -1, dtype=np.int64)
-        ok = nb.rows[:, 0] >= 0
+        # a row is usable when found and not excluded (leave-out protocols give excluded rows
+        # an infinite distance: they get no weight; a query whose every neighbour is excluded
+        # is unknown)
+        ok = (nb.rows[:, 0] >= 0) & np.isfinite(nb.distances[:, 0])
         r = nb.rows[ok, :k]
-        w = self._weights(nb.distances[ok, :k])
+        dk = nb.distances[ok, :k]
+        w = self._weights(dk)
+        fin = np.isfinite(dk)
+        if not fin.all():
+            w = w * fin
         f = self.floors_[r]
         b = self.buildings_[r]
         bv = _vote(b, w)
@@ -523,7 +538,10 @@ class KNNLocalizer:
         if self.restrict_to_vote:
             mask = (b == bv[:, None]) & (f == fv[:, None])
         ww = w * mask
-        pos[ok] = np.einsum("nk,nkd->nd", ww, self.positions_[r]) / ww.sum(axis=1, keepdims=True)
+        P = self.positions_[r]
+        if self.cluster_radius is not None and k > 1:
+            ww = ww * _cluster_mask(P, ww, float(self.cluster_radius))
+        pos[ok] = np.einsum("nk,nkd->nd", ww, P) / ww.sum(axis=1, keepdims=True)
         floors[ok] = fv
         blds[ok] = bv
         return {"positions": pos, "floors": floors, "buildings": blds, "known": ok}
@@ -641,6 +659,8 @@ class KNNLocalizer:
                     ww = [wi if (b == bld and f == floor) else 0.0 for wi, b, f in zip(w, blds, floors)]
             else:  # one building, one floor: every vote is unanimous
                 bld, floor = B[rk[0]], F[rk[0]]
+            if self.cluster_radius is not None:
+                ww = _cluster_lists([P[i] for i in rk], ww, float(self.cluster_radius))
             px = py = pz = 0.0
             for wi, i in zip(ww, rk):
                 x, y, z = P[i]
@@ -653,7 +673,8 @@ class KNNLocalizer:
             neigh = tuple([Neighbour(ids[i], di, wi / sw) for i, di, wi in zip(rk, dk, w)])
         unc = float("nan")
         if self.uncertainty_ is not None:
-            unc = self.uncertainty_.radius_lists([P[i] for i in r[:SPREAD_M]], pos_l)
+            unc = self.uncertainty_.radius_lists([P[i] for i in r[:SPREAD_M]], pos_l,
+                                                 self.cluster_radius is not None)
         return Estimate(True, np.array(pos_l), floor, bld, unc, neigh, h)
 
     def _sparse_dist_one(self, cols: list[int], vals: list[float]) -> np.ndarray:
@@ -788,6 +809,39 @@ def _product_into(S: Any, B: Any, D: np.ndarray) -> bool:
     except (TypeError, ValueError, AttributeError):  # pragma: no cover
         return False
     return True
+
+
+def _cluster_mask(P: np.ndarray, w: np.ndarray, radius: float) -> np.ndarray:
+    """(n, k) which neighbours form each query's heaviest spatial cluster.
+
+    Each neighbour j with weight > 0 scores the total weight of the neighbours within ``radius``
+    metres (3-D) of it; the best-scoring one (ties to the earliest, i.e. signal-nearest) is the
+    anchor, and the neighbours within ``radius`` of the anchor are kept.
+    """
+    d = P[:, :, None, :] - P[:, None, :, :]
+    near = (d * d).sum(axis=3) <= radius * radius  # (n, k, k)
+    score = np.einsum("nij,nj->ni", near, w)
+    score[w <= 0] = -1.0
+    best = score.max(axis=1, keepdims=True)
+    anchor = np.argmax(score >= best * (1 - 1e-12), axis=1)
+    return near[np.arange(len(P)), anchor]
+
+
+def _cluster_lists(P: list, w: list[float], radius: float) -> list[float]:
+    """:func:`_cluster_mask` for one query in plain Python: the weights outside the cluster zeroed."""
+    r2 = radius * radius
+    k = len(P)
+    near = [[_sq3(a, b) <= r2 for b in P] for a in P]
+    score = [sum([wj for wj, nj in zip(w, near[i]) if nj]) if w[i] > 0 else -1.0 for i in range(k)]
+    best = max(score)
+    anchor = next(i for i in range(k) if score[i] >= best * (1 - 1e-12))
+    return [wj if nj else 0.0 for wj, nj in zip(w, near[anchor])]
+
+
+def _sq3(a: Sequence[float], b: Sequence[float]) -> float:
+    """Squared 3-D distance with numpy's order of operations."""
+    x, y, z = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+    return x * x + y * y + z * z
 
 
 def _vote1(labels: list[int], w: list[float]) -> int:

@@ -11,7 +11,9 @@ itself (no test data is used):
 2. Each query is localized against the rest; its error and a *spread score* are recorded. The score
    is the median horizontal distance from the estimate to the positions of the
    ``SPREAD_NEIGHBOURS`` signal-nearest fingerprints: when they disagree on where they are, the
-   estimate is less certain.
+   estimate is less certain. With a ``cluster_radius`` (the estimate sits on one spatial cluster
+   of the neighbours) the *mean* distance is used instead, so neighbours left outside the
+   cluster still widen the radius. Excluded rows (infinite signal distance) do not count.
 3. The scores are cut into quantile bins; in each bin the ``coverage``-quantile of the errors is
    taken, made non-decreasing in the score, and interpolated linearly between bin centres.
 
@@ -22,6 +24,7 @@ of test errors inside it (``coverage_measured``) on each benchmark.
 from __future__ import annotations
 
 import math
+import warnings
 from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Sequence
@@ -66,7 +69,16 @@ def spread_score(loc: "KNNLocalizer", nb: "Neighbours", positions: np.ndarray) -
     if ok.any():
         m = min(SPREAD_NEIGHBOURS, nb.rows.shape[1])
         p = loc.positions_[nb.rows[ok, :m], :2]
-        out[ok] = np.median(np.linalg.norm(p - positions[ok, None, :2], axis=2), axis=1)
+        dist = np.linalg.norm(p - positions[ok, None, :2], axis=2)
+        use_mean = getattr(loc, "cluster_radius", None) is not None
+        fin = np.isfinite(nb.distances[ok, :m])
+        if fin.all():
+            out[ok] = dist.mean(axis=1) if use_mean else np.median(dist, axis=1)
+        else:  # leave-out protocols: excluded neighbours do not count
+            dist[~fin] = np.nan
+            with warnings.catch_warnings():  # all-NaN rows (every neighbour excluded) stay NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                out[ok] = np.nanmean(dist, axis=1) if use_mean else np.nanmedian(dist, axis=1)
     return out
 
 
@@ -89,18 +101,24 @@ class UncertaintyModel:
 
     _lists: tuple | None = field(default=None, repr=False, compare=False)
 
-    def radius_one(self, neighbour_positions: np.ndarray, position: np.ndarray) -> float:
+    def radius_one(self, neighbour_positions: np.ndarray, position: np.ndarray, mean: bool = False) -> float:
         """Radius for one estimate from its (up to SPREAD_NEIGHBOURS) nearest fingerprints."""
         dx = neighbour_positions[:, :2] - position[:2]
-        s = float(np.median(np.sqrt((dx * dx).sum(axis=1))))
+        dd = np.sqrt((dx * dx).sum(axis=1))
+        s = float(dd.mean() if mean else np.median(dd))
         return float(np.interp(s, self.centres, self.radii))
 
-    def radius_lists(self, neighbour_positions: Sequence[Sequence[float]], position: Sequence[float]) -> float:
+    def radius_lists(self, neighbour_positions: Sequence[Sequence[float]], position: Sequence[float],
+                     mean: bool = False) -> float:
         """:meth:`radius_one` in plain Python (same arithmetic, same result; for one query)."""
         x, y = position[0], position[1]
-        ds = sorted([math.sqrt((p[0] - x) * (p[0] - x) + (p[1] - y) * (p[1] - y)) for p in neighbour_positions])
+        ds = [math.sqrt((p[0] - x) * (p[0] - x) + (p[1] - y) * (p[1] - y)) for p in neighbour_positions]
         n = len(ds)
-        s = ds[n // 2] if n % 2 else (ds[n // 2 - 1] + ds[n // 2]) / 2.0
+        if mean:
+            s = sum(ds) / n
+        else:
+            ds.sort()
+            s = ds[n // 2] if n % 2 else (ds[n // 2 - 1] + ds[n // 2]) / 2.0
         if self._lists is None:
             self._lists = (self.centres.tolist(), self.radii.tolist())
         return _interp(s, *self._lists)

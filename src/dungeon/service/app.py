@@ -16,6 +16,7 @@ from fastapi.staticfiles import StaticFiles
 import pydantic_core
 from pydantic import BaseModel, ValidationError
 from starlette.concurrency import run_in_threadpool
+from starlette.requests import ClientDisconnect
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Route
 
@@ -25,6 +26,7 @@ from dungeon.errors import ConfigError, DungeonError, InputError
 from dungeon.fingerprints.store import SiteStore, list_sites, site_path
 from dungeon.localize.base import Estimate
 from dungeon.localize.tracking import TrackerConfig, TrackPoint, with_config
+from dungeon.service import fastwire
 from dungeon.service import schemas as s
 from dungeon.service import uploads
 from dungeon.service.engine import REQUIRE_TOKEN_KEY, EngineCache, SiteEngine
@@ -44,6 +46,16 @@ class FastJSON(JSONResponse):
 
     def render(self, content: Any) -> bytes:
         return pydantic_core.to_json(content, inf_nan_mode="null")
+
+
+class RawJSON(Response):
+    """A response whose body is already encoded JSON (the hot paths)."""
+
+    media_type = "application/json"
+
+    def __init__(self, body: bytes, status_code: int = 200) -> None:
+        self.status_code, self.body, self.background = status_code, body, None
+        self.raw_headers = [(b"content-length", str(len(body)).encode()), (b"content-type", b"application/json")]
 
 
 def _err(status: int, kind: str, message: str, field: str | None = None, **extra: Any) -> FastJSON:
@@ -80,15 +92,78 @@ def _body_doc(model: type[BaseModel], *path_params: str) -> dict:
     return doc
 
 
-async def _parse(request: Request, model: type[M]) -> M:
+async def _read_body(request: Request) -> bytes:
+    """The request body (one ASGI message in the common case, without Starlette's stream machinery)."""
+    msg = await request.receive()
+    chunks: list[bytes] = []
+    while True:
+        if msg["type"] != "http.request":
+            raise ClientDisconnect()
+        if not msg.get("more_body", False):
+            if not chunks:
+                return msg.get("body", b"")
+            chunks.append(msg.get("body", b""))
+            return b"".join(chunks)
+        chunks.append(msg.get("body", b""))
+        msg = await request.receive()
+
+
+def _validate(body: bytes, model: type[M]) -> M:
     """The JSON body validated by ``model`` in one pass (pydantic-core parses the bytes)."""
-    body = await request.body()
     if not body.strip():
         raise RequestValidationError([{"type": "missing", "loc": ("body",), "msg": "Field required"}])
     try:
         return model.model_validate_json(body)
     except ValidationError as exc:
         raise RequestValidationError(exc.errors(include_url=False)) from None
+
+
+async def _parse(request: Request, model: type[M]) -> M:
+    """The JSON body validated by ``model``."""
+    return _validate(await _read_body(request), model)
+
+
+async def _parse_scan(request: Request) -> tuple[dict[str, float], int, float | None]:
+    """(BSSID -> dBm, readings, time) of a `ScanIn` body: the common exact shape read directly
+    (`fastwire.fast_scan`), anything else through the Pydantic model (same rules, its messages)."""
+    body = await _read_body(request)
+    fast = fastwire.fast_scan(body)
+    if fast is not None:
+        return fast, len(fast), None
+    scan = _validate(body, s.ScanIn)
+    return scan.as_dict(), len(scan.readings), scan.time
+
+
+def estimate_out(e: SiteEngine, est: Estimate, heard: int, neighbours: bool = True) -> dict:
+    """A `schemas.LocateOut` answer as a dict (`fastwire.locate_json` writes the same as bytes)."""
+    out: dict[str, Any] = {
+        "site": e.site, "version": e.version, "status": "ok" if est.known else "unknown",
+        "known": bool(est.known), "position": None, "pixel": None,
+        "floor": int(est.floor) if est.known else None,
+        "building": int(est.building) if est.known else None,
+        "uncertainty_m": _num(est.uncertainty_m) if est.known else None,
+        "reason": est.reason, "aps_heard": heard, "aps_used": int(est.aps_used), "neighbours": [],
+    }
+    if est.known:
+        x, y, z = est.position.tolist()
+        out["position"] = {"x": x, "y": y, "z": z if math.isfinite(z) else 0.0}
+        u, v = e.plan(int(est.floor)).pixel_of(x, y)
+        out["pixel"] = {"u": u, "v": v}
+    if neighbours:
+        nbs = out["neighbours"]
+        for n in est.neighbours:
+            pos = e.neighbour_position(n.fingerprint_id)
+            nbs.append({
+                "fingerprint_id": int(n.fingerprint_id), "signal_distance": float(n.signal_distance),
+                "weight": float(n.weight),
+                "position": None if pos is None else {"x": pos[0], "y": pos[1], "z": pos[2]},
+            })
+    return out
+
+
+def locate_bytes(e: SiteEngine, est: Estimate, heard: int) -> bytes:
+    """`estimate_out` encoded as JSON, written directly (the hot path)."""
+    return fastwire.locate_json(e.wire, est, heard, e.pixel_of)
 
 
 def _num(v: float) -> float | None:
@@ -192,37 +267,12 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             raise ForbiddenError(f"this endpoint needs {what}", field="authorization")
         return info
 
-    def estimate_out(e: SiteEngine, est: Estimate, heard: int, neighbours: bool = True) -> dict:
-        out: dict[str, Any] = {
-            "site": e.site, "version": e.version, "status": "ok" if est.known else "unknown",
-            "known": bool(est.known), "position": None, "pixel": None,
-            "floor": int(est.floor) if est.known else None,
-            "building": int(est.building) if est.known else None,
-            "uncertainty_m": _num(est.uncertainty_m) if est.known else None,
-            "reason": est.reason, "aps_heard": heard, "aps_used": int(est.aps_used), "neighbours": [],
-        }
-        if est.known:
-            x, y, z = est.position.tolist()
-            out["position"] = {"x": x, "y": y, "z": z if math.isfinite(z) else 0.0}
-            u, v = e.plan(int(est.floor)).pixel_of(x, y)
-            out["pixel"] = {"u": u, "v": v}
-        if neighbours:
-            nbs = out["neighbours"]
-            for n in est.neighbours:
-                pos = e.neighbour_position(n.fingerprint_id)
-                nbs.append({
-                    "fingerprint_id": int(n.fingerprint_id), "signal_distance": float(n.signal_distance),
-                    "weight": float(n.weight),
-                    "position": None if pos is None else {"x": pos[0], "y": pos[1], "z": pos[2]},
-                })
-        return out
-
     def point_out(e: SiteEngine, p: TrackPoint) -> dict:
         if not math.isfinite(float(p.position[0])):
             return {"time": p.time, "status": p.status, "position": None, "pixel": None, "floor": None,
                     "uncertainty_m": None, "velocity": None}
         x, y, z = p.position.tolist()
-        u, v = e.plan(int(p.floor)).pixel_of(x, y)
+        u, v = e.pixel_of(int(p.floor), x, y)
         return {
             "time": p.time, "status": p.status,
             "position": {"x": x, "y": y, "z": z if math.isfinite(z) else 0.0},
@@ -289,13 +339,14 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
 
     @app.post(f"{API}/sites/{{site}}/locate", tags=["locate"], response_model=s.LocateOut,
               openapi_extra=_body_doc(s.ScanIn, "site"))
-    async def locate(request: Request) -> FastJSON:
+    async def locate(request: Request) -> RawJSON:
         """Where one scan was taken: site frame, floor-plan pixels, floor, uncertainty or "unknown"."""
         e = await engine_for(site_name(request.path_params["site"]))
         require_user(request, e)
-        scan = await _parse(request, s.ScanIn)
-        _check_scan(scan)
-        return FastJSON(estimate_out(e, await e.locate_async(scan.as_dict()), len(scan.readings)))
+        scan, heard, _ = await _parse_scan(request)
+        _check_scan(heard)
+        # the localizer runs inline: one scan costs less than handing it to a thread or a batch
+        return RawJSON(locate_bytes(e, e.locate(scan), heard))
 
     @app.post(f"{API}/sites/{{site}}/locate/batch", tags=["locate"], response_model=s.BatchOut,
               openapi_extra=_body_doc(s.BatchIn))
@@ -307,15 +358,14 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         if len(batch.scans) > settings.max_batch:
             raise InputError(f"batch has {len(batch.scans)} scans: at most {settings.max_batch}", field="scans")
         for sc in batch.scans:
-            _check_scan(sc)
+            _check_scan(len(sc.readings))
         ests = await run_in_threadpool(e.locate_many, [sc.as_dict() for sc in batch.scans])
-        return FastJSON({"site": e.site, "version": e.version,
-                         "results": [estimate_out(e, est, len(sc.readings)) for est, sc in zip(ests, batch.scans)]})
+        results = b",".join([locate_bytes(e, est, len(sc.readings)) for est, sc in zip(ests, batch.scans)])
+        return RawJSON(b'{"site":%s,"version":%d,"results":[%s]}' % (json.dumps(e.site).encode(), e.version, results))
 
-    def _check_scan(scan: s.ScanIn) -> None:
-        if len(scan.readings) > settings.max_readings:
-            raise InputError(f"scan has {len(scan.readings)} readings: at most {settings.max_readings}",
-                             field="readings")
+    def _check_scan(heard: int) -> None:
+        if heard > settings.max_readings:
+            raise InputError(f"scan has {heard} readings: at most {settings.max_readings}", field="readings")
 
     # -- tracking -------------------------------------------------------------------------------
     @app.post(f"{API}/sites/{{site}}/sessions", tags=["tracking"], response_model=s.SessionOut, status_code=201)
@@ -339,15 +389,16 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         site, session_id = request.path_params["site"], request.path_params["session_id"]
         e = await engine_for(site_name(site))
         require_user(request, e)
-        scan = await _parse(request, s.ScanIn)
-        _check_scan(scan)
+        scan, heard, when = await _parse_scan(request)
+        _check_scan(heard)
         sess = sessions.get(site, session_id)
-        est = await e.locate_async(scan.as_dict())
+        est = e.locate(scan)
         with sess.lock:
-            p = sess.tracker.update(scan.time if scan.time is not None else time.time(), est)
+            p = sess.tracker.update(when if when is not None else time.time(), est)
             idx = sess.add(p, settings.max_track_points)
-        return FastJSON({"session_id": sess.id, "index": idx, "raw": estimate_out(e, est, len(scan.readings)),
-                         "smoothed": point_out(e, p)})
+        return RawJSON(b'{"session_id":%s,"index":%d,"raw":%s,"smoothed":%s}' % (
+            json.dumps(sess.id).encode(), idx, locate_bytes(e, est, heard),
+            pydantic_core.to_json(point_out(e, p), inf_nan_mode="null")))
 
     @app.get(f"{API}/sites/{{site}}/sessions/{{session_id}}", tags=["tracking"], response_model=s.TrackOut)
     async def session_track(site: str, session_id: str, request: Request) -> FastJSON:

@@ -47,6 +47,8 @@ class SiteEngine:
     checked_at: float = 0.0
     batcher: Any = None
     positions_list: list | None = None
+    _wire: Any = None
+    _pixel: dict = field(default_factory=dict)  # floor -> (a, b, c, d, e, f) of the plan's world_to_pixel
 
     def locate(self, scan: Mapping[str, float]) -> Estimate:
         """The localizer's answer for one scan."""
@@ -72,6 +74,30 @@ class SiteEngine:
         if key not in self.plans:
             self.plans[key] = self._load_plan(key)
         return self.plans[key]
+
+    def pixel_of(self, floor: int, x: float, y: float) -> tuple[float, float]:
+        """Site (x, y) on ``floor`` to floor-plan pixels (u, v), with the plan's transform cached."""
+        c = self._pixel.get(floor)
+        if c is None:
+            m = self.plan(floor).world_to_pixel
+            c = self._pixel[floor] = tuple(m[0].tolist()[:3] + m[1].tolist()[:3])
+        return c[0] * x + c[1] * y + c[2], c[3] * x + c[4] * y + c[5]
+
+    def clear_plans(self) -> None:
+        """Forget the loaded floor plans (the site's plan may have changed)."""
+        self.plans.clear()
+        self._pixel.clear()
+
+    @property
+    def wire(self) -> Any:
+        """Pre-encoded JSON fragments of this engine (see `fastwire.WireCache`)."""
+        if self._wire is None:
+            from dungeon.service.fastwire import WireCache
+
+            if self.positions_list is None:
+                self.positions_list = self.table.positions.tolist()
+            self._wire = WireCache(self.site, self.version, self.positions_list, self.row_of)
+        return self._wire
 
     def _load_plan(self, floor: int) -> fp.FloorPlan:
         with SiteStore(site_path(self.data_dir, self.site), readonly=True) as st:
@@ -160,7 +186,7 @@ class EngineCache:
         with self._lock:
             self._engines.pop(site, None)
             for key in [k for k in self._fitted if k[0] == site]:
-                self._fitted[key].plans.clear()  # the floor plan may have changed
+                self._fitted[key].clear_plans()  # the floor plan may have changed
 
     def _fit(self, site: str, version: int) -> SiteEngine:
         with SiteStore(site_path(self.data_dir, site), readonly=True) as st:
