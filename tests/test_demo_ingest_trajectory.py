@@ -89,7 +89,10 @@ def test_map_folder_uses_its_poses_and_records_the_map(capsys, survey_dir, tmp_p
     mapdir = tmp_path / "map"
     mapdir.mkdir()
     np.savez(mapdir / "poses.npz", times_ns=rec.times_ns, camera_to_world=m)
-    (mapdir / "cloud.ply").write_bytes(b"ply\n")  # only its presence matters here
+    from dungeon.mapping import quickcloud as qc
+    from dungeon.mapping import synthscene as ss
+
+    qc.write_ply(mapdir / "cloud.ply", ss.sample_walls(ss.asymmetric_walls(), step=0.5, floor_step=1.0))
     _ingest(capsys, survey_dir, tmp_path / "raw")
     res = _ingest(capsys, survey_dir, tmp_path / "map_dd", "--map", mapdir)
     assert res["trajectory"]["rotations"] and res["trajectory"]["shift_m_median"] == pytest.approx(np.hypot(1.5, 1.0))
@@ -155,3 +158,29 @@ def test_map_and_trajectory_together_is_refused(capsys, survey_dir, tmp_path):
     code, _, err = run(capsys, "ingest", "--wifi", survey_dir / WIFI, "--multiscan", survey_dir / REC_ID, "--tz", TZ,
                        "--site", "S", "--data-dir", tmp_path, "--map", tmp_path, "--trajectory", tmp_path / "t.jsonl")
     assert code != 0 and "--map or --trajectory" in err
+
+
+def test_first_survey_with_a_map_gets_its_lidar_floor_plan(capsys, survey_dir, tmp_path):
+    """The site's first survey ingested with --map gives the site its cloud and floor plan."""
+    from dungeon.mapping import quickcloud as qc
+    from dungeon.mapping import synthscene as ss
+    from dungeon.types import site_to_arkit
+
+    rec = get_reader("multiscan").read(survey_dir / REC_ID)
+    mapdir = tmp_path / "map"
+    mapdir.mkdir()
+    np.savez(mapdir / "poses.npz", times_ns=rec.times_ns, camera_to_world=rec.camera_to_world)
+    walls = ss.sample_walls(ss.asymmetric_walls(), step=0.2, floor_step=0.5)  # site frame, z up
+    qc.write_ply(mapdir / "cloud.ply", site_to_arkit(walls))
+    _ingest(capsys, survey_dir, tmp_path / "dd", "--map", mapdir)
+    with SiteStore.open(tmp_path / "dd", "S", readonly=True) as st:
+        png, ctype, meta = st.get_asset("floorplan.png")
+        assert ctype == "image/png" and png[:8] == b"\x89PNG\r\n\x1a\n"
+        a = np.asarray(meta["world_to_pixel"], float)
+    # a wall point maps inside the image: the plan covers the cloud's extent
+    from PIL import Image
+    import io
+
+    w, h = Image.open(io.BytesIO(png)).size
+    u, v = a[:, :2] @ walls[:, :2].T + a[:, 2:3]
+    assert (u.min() >= -1) and (v.min() >= -1) and (u.max() <= w + 1) and (v.max() <= h + 1)

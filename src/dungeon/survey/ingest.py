@@ -296,9 +296,22 @@ def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, al
             )
             ids = store.add_fingerprints(sid, s.table, pair_errors=s.pair_errors_s, freqs=s.freqs)
             version = store.publish(ids, f"ingest {plan.recording_id}") if first else None
+        if first and extra.get("map_dir"):
+            plan.warnings.extend(_floorplan_from_map(store))
     return ImportResult(site, [sid], len(s.table), len(s.table.bssids), version, frame,
                         {"clock": s.clock.as_dict(), "pairing": s.stats, "exact_second_join": s.baseline,
                          "warnings": plan.warnings, "trajectory": plan.trajectory})
+
+
+def _floorplan_from_map(store: SiteStore) -> list[str]:
+    """Give a new site its LiDAR cloud and floor plan from the first survey's map folder; warnings."""
+    from dungeon.mapping.siteclouds import refresh_floorplans, site_cloud
+
+    try:
+        refresh_floorplans(store, site_cloud(store))
+    except Exception as exc:  # noqa: BLE001 - the fingerprints are stored; the plan is optional
+        return [f"floor plan not drawn from the map folder: {exc}"]
+    return []
 
 
 def site_info(data_dir: str | Path | None, site: str, *, version: int | None = None, top_aps: int | None = None) -> dict:
