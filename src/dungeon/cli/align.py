@@ -26,8 +26,8 @@ def register(app: typer.Typer) -> None:
             "map", "--cloud",
             help="How to build a missing survey cloud: 'quick' (recorded poses) or 'map' (drift-corrected `dungeon map`)."),
         voxel: float = typer.Option(0.1, "--voxel", help="ICP voxel in metres (FGR uses 5x, the search grid 2x)."),
-        min_fitness: float = typer.Option(0.5, "--min-fitness", help="Refuse below this ICP fitness (0-1)."),
-        max_rmse: float = typer.Option(0.15, "--max-rmse", help="Refuse above this inlier RMSE (m)."),
+        min_fitness: float = typer.Option(0.3, "--min-fitness", help="Refuse below this ICP fitness (0-1)."),
+        max_rmse: float = typer.Option(0.2, "--max-rmse", help="Refuse above this inlier RMSE (m)."),
         wifi: bool = typer.Option(True, "--wifi/--no-wifi", help="Use the WiFi field to choose between mirror images."),
         publish: bool = typer.Option(True, "--publish/--no-publish", help="Merge and publish after aligning."),
         extend_site: bool = typer.Option(

@@ -831,7 +831,11 @@ def _cluster_lists(P: list, w: list[float], radius: float) -> list[float]:
     """:func:`_cluster_mask` for one query in plain Python: the weights outside the cluster zeroed."""
     r2 = radius * radius
     k = len(P)
-    near = [[_sq3(a, b) <= r2 for b in P] for a in P]
+    near = [[True] * k for _ in range(k)]
+    for i in range(k):  # symmetric: each pair once
+        a, ni = P[i], near[i]
+        for j in range(i + 1, k):
+            ni[j] = near[j][i] = _sq3(a, P[j]) <= r2
     score = [sum([wj for wj, nj in zip(w, near[i]) if nj]) if w[i] > 0 else -1.0 for i in range(k)]
     best = max(score)
     anchor = next(i for i in range(k) if score[i] >= best * (1 - 1e-12))

@@ -45,7 +45,7 @@ class AlignParams:
     fine_hypotheses: int = 4  # best coarse results refined at the fine voxel
     max_source_points: int = 20000  # source points used by the fine ICP (half for the coarse one)
     eval_dist: float = 0.25  # inlier distance for fitness / RMSE
-    min_fitness: float = 0.5
+    min_fitness: float = 0.3  # a survey of another building scores ~0.16; partial-overlap later walks 0.33-0.47
     max_rmse: float = 0.2  # inlier RMSE limit (inliers are within eval_dist, so this is a loose sanity check)
     ambiguity_ratio: float = 0.85  # hypotheses with fitness >= ratio * best compete...
     rival_yaw_deg: float = 15.0  # ...when they differ from the best by more than this yaw

@@ -26,7 +26,6 @@ from dungeon.errors import ConfigError, DungeonError, InputError
 from dungeon.fingerprints.store import SiteStore, list_sites, site_path
 from dungeon.localize.base import Estimate
 from dungeon.localize.tracking import TrackerConfig, TrackPoint, with_config
-from dungeon.service import fastwire
 from dungeon.service import schemas as s
 from dungeon.service import uploads
 from dungeon.service.engine import REQUIRE_TOKEN_KEY, EngineCache, SiteEngine
@@ -39,6 +38,9 @@ M = TypeVar("M", bound=BaseModel)
 API = "/api/v1"
 WEB_DIR = Path(dungeon.__file__).parent / "web"
 RESERVED_SITES = {Path(TOKEN_FILE).stem}
+
+
+_to_json = pydantic_core.to_json
 
 
 class FastJSON(JSONResponse):
@@ -125,45 +127,38 @@ async def _parse(request: Request, model: type[M]) -> M:
 
 async def _parse_scan(request: Request) -> tuple[dict[str, float], int, float | None]:
     """(BSSID -> dBm, readings, time) of a `ScanIn` body: the common exact shape read directly
-    (`fastwire.fast_scan`), anything else through the Pydantic model (same rules, its messages)."""
+    (`schemas.scan_from_json`), anything else through the Pydantic model (same rules, its messages)."""
     body = await _read_body(request)
-    fast = fastwire.fast_scan(body)
+    fast = s.scan_from_json(body)
     if fast is not None:
-        return fast, len(fast), None
+        return fast
     scan = _validate(body, s.ScanIn)
     return scan.as_dict(), len(scan.readings), scan.time
 
 
 def estimate_out(e: SiteEngine, est: Estimate, heard: int, neighbours: bool = True) -> dict:
-    """A `schemas.LocateOut` answer as a dict (`fastwire.locate_json` writes the same as bytes)."""
-    out: dict[str, Any] = {
-        "site": e.site, "version": e.version, "status": "ok" if est.known else "unknown",
-        "known": bool(est.known), "position": None, "pixel": None,
-        "floor": int(est.floor) if est.known else None,
-        "building": int(est.building) if est.known else None,
-        "uncertainty_m": _num(est.uncertainty_m) if est.known else None,
-        "reason": est.reason, "aps_heard": heard, "aps_used": int(est.aps_used), "neighbours": [],
-    }
+    """A `schemas.LocateOut` answer as a plain dict (NaN/inf become null when encoded)."""
+    nbs: list[dict] = []
+    if neighbours and est.neighbours:
+        point = e.neighbour_point
+        nbs = [{"fingerprint_id": int(n.fingerprint_id), "signal_distance": float(n.signal_distance),
+                "weight": float(n.weight), "position": point(n.fingerprint_id)} for n in est.neighbours]
     if est.known:
         x, y, z = est.position.tolist()
-        out["position"] = {"x": x, "y": y, "z": z if math.isfinite(z) else 0.0}
-        u, v = e.plan(int(est.floor)).pixel_of(x, y)
-        out["pixel"] = {"u": u, "v": v}
-    if neighbours:
-        nbs = out["neighbours"]
-        for n in est.neighbours:
-            pos = e.neighbour_position(n.fingerprint_id)
-            nbs.append({
-                "fingerprint_id": int(n.fingerprint_id), "signal_distance": float(n.signal_distance),
-                "weight": float(n.weight),
-                "position": None if pos is None else {"x": pos[0], "y": pos[1], "z": pos[2]},
-            })
-    return out
+        floor = int(est.floor)
+        u, v = e.pixel_of(floor, x, y)
+        return {"site": e.site, "version": e.version, "status": "ok", "known": True,
+                "position": {"x": x, "y": y, "z": z if z - z == 0.0 else 0.0}, "pixel": {"u": u, "v": v},
+                "floor": floor, "building": int(est.building), "uncertainty_m": float(est.uncertainty_m),
+                "reason": est.reason, "aps_heard": heard, "aps_used": int(est.aps_used), "neighbours": nbs}
+    return {"site": e.site, "version": e.version, "status": "unknown", "known": False, "position": None,
+            "pixel": None, "floor": None, "building": None, "uncertainty_m": None, "reason": est.reason,
+            "aps_heard": heard, "aps_used": int(est.aps_used), "neighbours": nbs}
 
 
 def locate_bytes(e: SiteEngine, est: Estimate, heard: int) -> bytes:
-    """`estimate_out` encoded as JSON, written directly (the hot path)."""
-    return fastwire.locate_json(e.wire, est, heard, e.pixel_of)
+    """`estimate_out` encoded as JSON (NaN/inf as null)."""
+    return _to_json(estimate_out(e, est, heard), inf_nan_mode="null")
 
 
 def _num(v: float) -> float | None:

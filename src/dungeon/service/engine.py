@@ -47,7 +47,7 @@ class SiteEngine:
     checked_at: float = 0.0
     batcher: Any = None
     positions_list: list | None = None
-    _wire: Any = None
+    _points: dict = field(default_factory=dict)  # fingerprint id -> {x, y, z}
     _pixel: dict = field(default_factory=dict)  # floor -> (a, b, c, d, e, f) of the plan's world_to_pixel
 
     def locate(self, scan: Mapping[str, float]) -> Estimate:
@@ -88,16 +88,15 @@ class SiteEngine:
         self.plans.clear()
         self._pixel.clear()
 
-    @property
-    def wire(self) -> Any:
-        """Pre-encoded JSON fragments of this engine (see `fastwire.WireCache`)."""
-        if self._wire is None:
-            from dungeon.service.fastwire import WireCache
-
-            if self.positions_list is None:
-                self.positions_list = self.table.positions.tolist()
-            self._wire = WireCache(self.site, self.version, self.positions_list, self.row_of)
-        return self._wire
+    def neighbour_point(self, fingerprint_id: int) -> dict | None:
+        """``{"x", "y", "z"}`` site-frame position of a database fingerprint (cached; do not modify)."""
+        p = self._points.get(fingerprint_id)
+        if p is None:
+            pos = self.neighbour_position(fingerprint_id)
+            if pos is None:
+                return None
+            p = self._points[fingerprint_id] = {"x": pos[0], "y": pos[1], "z": pos[2]}
+        return p
 
     def _load_plan(self, floor: int) -> fp.FloorPlan:
         with SiteStore(site_path(self.data_dir, self.site), readonly=True) as st:

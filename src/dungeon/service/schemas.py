@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, TypeAdapter, ValidationError, model_validator
+from typing_extensions import NotRequired, TypedDict
 
 
 #: a BSSID, either case on input, lower case after validation (checked in pydantic-core, no Python call)
@@ -42,6 +43,36 @@ class ScanIn(BaseModel):
     def as_dict(self) -> dict[str, float]:
         """BSSID -> dBm."""
         return {r.bssid: r.rssi for r in self.readings}
+
+
+class _ReadingTD(TypedDict):
+    bssid: Bssid
+    rssi: Annotated[float, Field(ge=-120, le=0, allow_inf_nan=False)]
+
+
+class _ScanTD(TypedDict):
+    readings: Annotated[list[_ReadingTD], Field(max_length=2000)]
+    device: NotRequired[Optional[Annotated[str, Field(max_length=200)]]]
+    time: NotRequired[Optional[Annotated[float, Field(ge=0, le=1e11, allow_inf_nan=False)]]]
+
+
+#: `ScanIn`'s rules (the same field constraints; keep in sync) on plain dicts: about a third of the
+#: model's cost, as no model instance is built per reading
+_SCAN_TD = TypeAdapter(_ScanTD)
+
+
+def scan_from_json(body: bytes) -> tuple[dict[str, float], int, float | None] | None:
+    """(BSSID -> dBm, readings, time) of a valid `ScanIn` JSON body, or None when the body breaks a
+    rule (validate it with `ScanIn` then, for the model's error messages)."""
+    try:
+        d = _SCAN_TD.validate_json(body)
+    except ValidationError:
+        return None
+    readings = d["readings"]
+    scan = {r["bssid"]: r["rssi"] for r in readings}
+    if len(scan) != len(readings):  # a BSSID twice
+        return None
+    return scan, len(readings), d.get("time")
 
 
 class BatchIn(BaseModel):
