@@ -177,7 +177,7 @@ def test_uji_reference_1nn_and_best(uji) -> None:
          drop_empty_rows=True, cluster_radius=6.0),
     dict(k=7, cluster_radius=4.0, fill=-105),
 ])
-@pytest.mark.parametrize("backend", ["sparse", "blas", "brute"])
+@pytest.mark.parametrize("backend", ["sparse", "blas"])  # brute == sparse: test above
 def test_single_query_path_equals_batch(small, params, backend) -> None:
     train, test = small
     if backend == "blas" and params.get("p", 2.0) != 2:

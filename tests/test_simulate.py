@@ -321,3 +321,22 @@ def test_two_floors_by_lift(tmp_path):
     # the radio sees the floor: APs on the other floor are weaker by the floor loss
     aps = json.loads((d.truth / "aps.json").read_text())["radios"]
     assert {a["floor"] for a in aps} == {0, 1}
+
+
+def test_small_footprint_fits_its_corridors_and_too_many_is_one_clear_error(tmp_path, capsys):
+    """`--width 30 --depth 20` picks corridor counts that fit; an impossible count is refused."""
+    from dungeon.cli import main
+
+    code = main(["simulate", "--out", str(tmp_path / "ok"), "--days", "0", "--minutes", "0.3", "--fps", "2",
+                 "--width", "30", "--depth", "20", "--json"])
+    assert code == 0, capsys.readouterr().err
+    b = json.loads((tmp_path / "ok" / "day00" / "truth" / "building.json").read_text())
+    capsys.readouterr()
+    code = main(["simulate", "--out", str(tmp_path / "bad"), "--days", "0", "--minutes", "0.3",
+                 "--width", "30", "--depth", "20", "--corridors-y", "5"])
+    err = " ".join(capsys.readouterr().err.split())
+    assert code == 2 and "too many corridors" in err and "30 x 20" in err and "Traceback" not in err
+    assert not (tmp_path / "bad" / "day00").exists()
+    # every block between corridors is at least the minimum width (2 x corridor width + 4 m)
+    xs = [0.0, *b["corridors_along_y_at_x"], 30.0]
+    assert 1 <= len(b["corridors_along_y_at_x"]) <= 3 and min(np.diff(xs)) >= 2 * 2.2 + 4.0 - 1.5

@@ -37,6 +37,10 @@ def register(app: typer.Typer) -> None:
         width: float = typer.Option(60.0, "--width", help="Building footprint along x (m, <= 100)."),
         depth: float = typer.Option(40.0, "--depth", help="Building footprint along y (m, <= 120)."),
         floors: int = typer.Option(1, "--floors", help="Number of floors (walks visit each in turn by lift)."),
+        corridors_x: Optional[int] = typer.Option(
+            None, "--corridors-x", help="Corridors running along x (default: 2, fewer if the footprint is small)."),
+        corridors_y: Optional[int] = typer.Option(
+            None, "--corridors-y", help="Corridors running along y (default: 3, fewer if the footprint is small)."),
         symmetric: bool = typer.Option(False, "--symmetric", help="A perfectly symmetric building (hard for alignment)."),
         fps: float = typer.Option(10.0, "--fps", help="Camera records per second (the real app: 60)."),
         tz: str = typer.Option("America/New_York", "--tz", help="Time zone of the phone's write_time."),
@@ -52,12 +56,20 @@ def register(app: typer.Typer) -> None:
             raise ConfigError("--out is required (or use --realism)", field="out")
         from dungeon.simulate.scenario import simulate_scenario
 
+        from dungeon.simulate.building import BuildingParams
+
         day_list = parse_days(days)
+        building = BuildingParams(width=width, depth=depth, floors=floors, symmetric=symmetric)
+        if corridors_x is None or corridors_y is None:
+            fit = building.fitted()
+            corridors_x = fit.corridors_x if corridors_x is None else corridors_x
+            corridors_y = fit.corridors_y if corridors_y is None else corridors_y
         t0 = time.perf_counter()
         with progress_bars() as p:
             sc = simulate_scenario(
                 out_dir, seed=seed, days=day_list, minutes=minutes, test_minutes=test_minutes,
-                building={"width": width, "depth": depth, "floors": floors, "symmetric": symmetric},
+                building={"width": width, "depth": depth, "floors": floors, "symmetric": symmetric,
+                          "corridors_x": corridors_x, "corridors_y": corridors_y},
                 walk={"fps": fps, "floors": tuple(range(floors))}, tz=tz, full_width=not short_rows, progress=ProgressCallback(p, cumulative=False),
             )
         secs = time.perf_counter() - t0

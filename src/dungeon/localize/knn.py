@@ -15,7 +15,10 @@ In dBm with integer readings every backend is exact in float64, so ties are exac
 
 Estimate: (weighted) mean of the k neighbours' positions; floor and building by (weighted) vote,
 ties to the label of the nearer neighbour; with ``restrict_to_vote`` only the neighbours on the
-voted building/floor are averaged. Uncertainty: see :mod:`dungeon.localize.uncertainty`.
+voted building/floor are averaged; with ``cluster_radius`` R (metres) only the heaviest spatial
+cluster of them is: each neighbour scores the weight of the neighbours within R (3-D) of it, the
+top scorer (ties to the signal-nearest) anchors, and the neighbours within R of it are averaged.
+Uncertainty: see :mod:`dungeon.localize.uncertainty`.
 """
 
 from __future__ import annotations

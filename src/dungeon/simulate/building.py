@@ -10,6 +10,7 @@ floor. :meth:`Building.mesh` gives an Open3D triangle mesh for ``o3d.t.geometry.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -57,7 +58,17 @@ class BuildingParams:
             raise ConfigError("wall_height must be below floor_height", field="wall_height")
         min_gap = 2 * self.corridor_width + 4.0
         if self.width / (self.corridors_y + 1) < min_gap or self.depth / (self.corridors_x + 1) < min_gap:
-            raise ConfigError("too many corridors for the footprint", field="corridors")
+            raise ConfigError(
+                f"too many corridors for a {self.width:g} x {self.depth:g} m footprint "
+                f"({self.corridors_y} along y, {self.corridors_x} along x; each block needs >= {min_gap:g} m): "
+                "use fewer corridors or a larger building", field="corridors")
+
+    def fitted(self) -> "BuildingParams":
+        """These parameters with the corridor counts reduced until they fit the footprint."""
+        gap = 2 * self.corridor_width + 4.0
+        cy = max(1, min(self.corridors_y, int(self.width // gap) - 1))
+        cx = max(1, min(self.corridors_x, int(self.depth // gap) - 1))
+        return dataclasses.replace(self, corridors_x=cx, corridors_y=cy)
 
 
 @dataclass
