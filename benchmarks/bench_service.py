@@ -152,24 +152,38 @@ def run_load(url: str, seconds: float, connections: int, bodies_file: Path | Non
     return res
 
 
-def localizer_cost(bodies: list[bytes]) -> str:
-    """In-process cost of the localizer alone (what a locate adds to a request), for the record."""
-    from dungeon.localize.knn import best_localizer
+def localizer_cost(bodies: list[bytes], data_dir: Path) -> str:
+    """In-process cost of what a locate adds to a request, for the record: the localizer alone
+    (``predict_one``, run inline per request as the server does) and the app's own body parsing and
+    answer encoding (its fast paths, and the Pydantic model path for comparison)."""
+    import pydantic_core
 
-    src = shared_data_dir() / "dungeonassistant" / "equad01_dataset.csv"
-    loc = best_localizer().fit(get_reader("dungeon-csv").read(src).to_fingerprints())
-    scans = [{r["bssid"]: r["rssi"] for r in json.loads(b)["readings"]} for b in bodies[:320]]
-    one = []
-    for sc in scans:
-        t = time.perf_counter()
-        loc.predict_one(sc)
-        one.append(time.perf_counter() - t)
-    t = time.perf_counter()
-    for i in range(0, len(scans), 16):
-        loc.predict(scans[i:i + 16])
-    batch = (time.perf_counter() - t) / len(scans)
-    return (f"in-process localizer (best_localizer on Equad-01): predict_one median {np.median(one) * 1e6:.0f} us, "
-            f"batches of 16 {batch * 1e6:.0f} us/scan (the service micro-batches concurrent requests)")
+    from dungeon.service import schemas as s
+    from dungeon.service.app import estimate_out, locate_bytes
+    from dungeon.service.engine import EngineCache
+
+    e = EngineCache(data_dir).get("equad")
+    sample = bodies[:320]
+    parsed = [s.scan_from_json(b) for b in sample]
+    ests = [e.locate(p[0]) for p in parsed]
+
+    def median_us(fn: object, items: object) -> float:
+        out = []
+        for it in items:  # type: ignore[attr-defined]
+            t = time.perf_counter()
+            fn(it)  # type: ignore[operator]
+            out.append(time.perf_counter() - t)
+        return float(np.median(out) * 1e6)
+
+    one = median_us(lambda p: e.locate(p[0]), parsed)
+    parse = median_us(s.scan_from_json, sample)
+    model = median_us(lambda b: s.ScanIn.model_validate_json(b).as_dict(), sample)
+    enc = median_us(lambda k: locate_bytes(e, ests[k], parsed[k][1]), range(len(sample)))
+    via_model = median_us(lambda k: pydantic_core.to_json(
+        s.LocateOut.model_validate(estimate_out(e, ests[k], parsed[k][1])), inf_nan_mode="null"), range(len(sample)))
+    return (f"in-process, median per request (Equad-01): localizer predict_one {one:.0f} us (inline, one scan per "
+            f"request); parse body {parse:.0f} us (ScanIn model: {model:.0f} us); encode answer {enc:.0f} us "
+            f"(through the LocateOut model: {via_model:.0f} us)")
 
 
 def main() -> None:
@@ -211,7 +225,7 @@ def main() -> None:
         console.print(f"locate / healthz throughput: {ratio:.2f} (goal >= 0.70, no errors): "
                       f"{'[green]met[/]' if ok else '[red]not met[/]'}")
         console.print(f"load average now: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-        console.print(localizer_cost(bodies))
+        console.print(localizer_cost(bodies, data))
     finally:
         if proc is not None:
             proc.terminate()

@@ -176,7 +176,7 @@ def test_uji_reference_1nn_and_best(uji) -> None:
     dict(k=5, weights="distance", transform="exponential", alpha=30, restrict_to_vote=True,
          drop_empty_rows=True, cluster_radius=6.0),
     dict(k=7, cluster_radius=4.0, fill=-105),
-])
+], ids=["1nn", "best", "p1-powed", "best-cluster6", "k7-cluster4"])  # no "ms": CI runs -k "not ms"
 @pytest.mark.parametrize("backend", ["sparse", "blas"])  # brute == sparse: test above
 def test_single_query_path_equals_batch(small, params, backend) -> None:
     train, test = small

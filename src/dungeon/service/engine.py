@@ -45,22 +45,15 @@ class SiteEngine:
     plans: dict[int, fp.FloorPlan] = field(default_factory=dict)
     require_token: bool | None = None
     checked_at: float = 0.0
-    batcher: Any = None
     positions_list: list | None = None
     _points: dict = field(default_factory=dict)  # fingerprint id -> {x, y, z}
     _pixel: dict = field(default_factory=dict)  # floor -> (a, b, c, d, e, f) of the plan's world_to_pixel
 
     def locate(self, scan: Mapping[str, float]) -> Estimate:
-        """The localizer's answer for one scan."""
+        """The localizer's answer for one scan (called inline on the event loop: a scan costs tens of
+        microseconds, less than handing it to a thread; batching concurrent requests gained nothing, as
+        the single-query path is also the cheapest per scan for request-sized batches)."""
         return self.localizer.predict_one(scan)
-
-    async def locate_async(self, scan: Mapping[str, float]) -> Estimate:
-        """The answer for one scan, micro-batched with concurrent requests (see `batching`)."""
-        if self.batcher is None:
-            from dungeon.service.batching import MicroBatcher
-
-            self.batcher = MicroBatcher(self.locate, self.locate_many)
-        return await self.batcher.locate(scan)
 
     def locate_many(self, scans: Sequence[Mapping[str, float]]) -> list[Estimate]:
         """Answers for many scans (the single-query fast path per scan: the same answers as the
