@@ -1,6 +1,6 @@
 """Service throughput: sustained /locate against /healthz (the ceiling) on loopback.
 
-Usage: ``.venv/bin/python benchmarks/bench_service.py [--seconds 30] [--connections 16]``
+Usage: ``.venv/bin/python benchmarks/bench_service.py [--seconds 30] [--connections 16] [--rounds 1]``
 
 Builds a site from the real Equad-01 table (``../shared/data/dungeonassistant/equad01_dataset.csv``)
 in a temporary data directory, starts ``dungeon serve`` (one Uvicorn worker) on a free port, and
@@ -190,6 +190,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--connections", type=int, default=16)
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="alternate the endpoints this many times (healthz, locate, then locate, healthz, ...) "
+                         "and take the ratio of the totals: cancels a drift in the machine's load")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench-service-"))
     proc = None
@@ -206,22 +209,29 @@ def main() -> None:
         first = httpx.post(f"{base}/api/v1/sites/equad/locate", content=bodies[0],
                            headers={"content-type": "application/json"}, timeout=60)
         first.raise_for_status()
-        runs = {}
-        for name, url, bf in (("healthz", f"{base}/healthz", None),
-                              ("locate", f"{base}/api/v1/sites/equad/locate", bodies_file)):
-            console.print(f"[dim]{name}: {args.seconds:g} s, {args.connections} connections...[/]")
-            runs[name] = run_load(url, args.seconds, args.connections, bf, work)
+        endpoints = (("healthz", f"{base}/healthz", None),
+                     ("locate", f"{base}/api/v1/sites/equad/locate", bodies_file))
+        runs: list[tuple[str, dict]] = []
+        for rnd in range(max(1, args.rounds)):
+            for name, url, bf in (endpoints if rnd % 2 == 0 else endpoints[::-1]):
+                console.print(f"[dim]{name}: {args.seconds:g} s, {args.connections} connections...[/]")
+                runs.append((name, run_load(url, args.seconds, args.connections, bf, work)))
         t = Table(title=f"service on loopback, 1 Uvicorn worker, {args.connections} connections, "
-                        f"{args.seconds:g} s each ({runs['locate']['tool']}); site Equad-01 "
+                        f"{args.seconds:g} s each ({runs[0][1]['tool']}); site Equad-01 "
                         f"({len(bodies)} distinct scans)")
         for col in ("endpoint", "requests", "req/s", "p50 ms", "p99 ms", "errors", "non-2xx"):
             t.add_column(col, justify="right")
-        for name, r in runs.items():
+        for name, r in runs:
             t.add_row(name, str(r["requests"]), f"{r['rps']:.0f}", f"{r['p50_us'] / 1000:.2f}",
                       f"{r['p99_us'] / 1000:.2f}", str(r["errors"]), str(r["non2xx"]))
         console.print(t)
-        ratio = runs["locate"]["rps"] / runs["healthz"]["rps"]
-        ok = ratio >= 0.7 and runs["locate"]["errors"] == 0 and runs["locate"]["non2xx"] == 0
+
+        def total(name: str, key: str) -> float:
+            return sum(r[key] for n, r in runs if n == name)
+
+        ratio = (total("locate", "requests") / total("locate", "duration_us")) / (
+            total("healthz", "requests") / total("healthz", "duration_us"))
+        ok = ratio >= 0.7 and total("locate", "errors") == 0 and total("locate", "non2xx") == 0
         console.print(f"locate / healthz throughput: {ratio:.2f} (goal >= 0.70, no errors): "
                       f"{'[green]met[/]' if ok else '[red]not met[/]'}")
         console.print(f"load average now: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")

@@ -166,7 +166,11 @@ def _num(v: float) -> float | None:
 
 
 def _bearer(request: Request) -> str | None:
-    h = request.headers.get("authorization")
+    h = None
+    for k, v in request.scope["headers"]:  # the raw list: cheaper than building `request.headers`
+        if k == b"authorization":
+            h = v.decode("latin-1")
+            break
     if not h:
         return None
     scheme, _, token = h.partition(" ")
