@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import gzip
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -169,9 +171,15 @@ def test_parallel_read_matches(shared_data, tmp_path):
         (floor / f.name).symlink_to(f)
     one = get_reader("ms-trace").read(floor.parent)
     two = get_reader("ms-trace").read(floor.parent, workers=2)
-    from dungeon.recordings.ms_trace import _parse_parallel
-
-    assert all(t is not None for t in _parse_parallel(src, 2))  # the pool parsed them (no fallback)
+    # the pool parsed them (no fallback); in a fresh single-threaded interpreter, since forking is
+    # refused (correctly) once other tests in this process have started threads
+    probe = (
+        "import sys; from pathlib import Path; from dungeon.recordings.ms_trace import _parse_parallel;"
+        "r = _parse_parallel([Path(a) for a in sys.argv[1:]], 2);"
+        "print('none' if r is None else sum(t is not None for t in r))"
+    )
+    done = subprocess.run([sys.executable, "-c", probe, *map(str, src)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.strip() == str(len(src)), done.stderr
     assert [t.name for t in two.traces] == [t.name for t in one.traces]
     a, b = one.to_fingerprints(), two.to_fingerprints()
     assert a.bssids == b.bssids and a.ssids == b.ssids and len(a) > 0
