@@ -8,10 +8,11 @@ objects that can become a fingerprint table implement ``to_fingerprints()``.
 from __future__ import annotations
 
 import importlib
+import json
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Iterator, Protocol, runtime_checkable
 
-from dungeon.errors import UnknownFormatError
+from dungeon.errors import InputError, UnknownFormatError
 from dungeon.types import FingerprintTable
 
 #: format name -> "module:Class" (import path of the reader class)
@@ -46,6 +47,21 @@ class ToFingerprints(Protocol):
     """A recording that can be imported as fingerprints."""
 
     def to_fingerprints(self, **options: Any) -> FingerprintTable: ...
+
+
+def iter_json_lines(path: Path) -> Iterator[tuple[int, Any]]:
+    """(line number, parsed value) for each non-blank line of a JSON-lines file.
+
+    A line that is not JSON raises :class:`InputError` naming the file and line.
+    """
+    with open(path, "rb") as fh:
+        for lineno, raw in enumerate(fh, 1):
+            if not raw.strip():
+                continue
+            try:
+                yield lineno, json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                raise InputError("not a JSON object (truncated line?)", path=path, line=lineno) from None
 
 
 def get_reader(fmt: str) -> Reader:

@@ -7,7 +7,6 @@ dBm per BSSID (empty = not heard).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from dungeon.errors import InputError
+from dungeon.recordings.base import iter_json_lines
 from dungeon.recordings.wifi_csv import BSSID_RE, RSSI_RANGE, local_to_utc, zone
 from dungeon.types import FingerprintTable, Trajectory, arkit_to_site
 
@@ -174,30 +174,23 @@ class TrajectoryJsonlReader:
             raise InputError("no such file", path=p)
         ts: list[int] = []
         xyz: list[list[float]] = []
-        with open(p, "rb") as fh:
-            for lineno, raw in enumerate(fh, 1):
-                if not raw.strip():
-                    continue
-                try:
-                    rec = json.loads(raw)
-                except (json.JSONDecodeError, UnicodeDecodeError):
-                    raise InputError("not a JSON object (truncated line?)", path=p, line=lineno) from None
-                t = rec.get("timestamp") if isinstance(rec, dict) else None
-                if not isinstance(t, int) or isinstance(t, bool):
-                    raise InputError(f"expected integer ns since the Unix epoch, got {t!r}", path=p, line=lineno, field="timestamp")
-                if ts and t < ts[-1]:
-                    raise InputError("time goes backwards: expected non-decreasing timestamps", path=p, line=lineno, field="timestamp")
-                loc = rec.get("location")
-                if not (isinstance(loc, list) and len(loc) == 3):
-                    raise InputError(f"expected [x, y, z], got {str(loc)[:40]}", path=p, line=lineno, field="location")
-                try:
-                    v = [float(c) for c in loc]
-                except (TypeError, ValueError):
-                    raise InputError("expected three numbers", path=p, line=lineno, field="location") from None
-                if not all(math.isfinite(c) for c in v):
-                    raise InputError("expected finite coordinates", path=p, line=lineno, field="location")
-                ts.append(t)
-                xyz.append(v)
+        for lineno, rec in iter_json_lines(p):
+            t = rec.get("timestamp") if isinstance(rec, dict) else None
+            if not isinstance(t, int) or isinstance(t, bool):
+                raise InputError(f"expected integer ns since the Unix epoch, got {t!r}", path=p, line=lineno, field="timestamp")
+            if ts and t < ts[-1]:
+                raise InputError("time goes backwards: expected non-decreasing timestamps", path=p, line=lineno, field="timestamp")
+            loc = rec.get("location")
+            if not (isinstance(loc, list) and len(loc) == 3):
+                raise InputError(f"expected [x, y, z], got {str(loc)[:40]}", path=p, line=lineno, field="location")
+            try:
+                v = [float(c) for c in loc]
+            except (TypeError, ValueError):
+                raise InputError("expected three numbers", path=p, line=lineno, field="location") from None
+            if not all(math.isfinite(c) for c in v):
+                raise InputError("expected finite coordinates", path=p, line=lineno, field="location")
+            ts.append(t)
+            xyz.append(v)
         if not ts:
             raise InputError("no poses (empty file)", path=p)
         return Trajectory(times_ns=np.asarray(ts, dtype=np.int64), positions=np.asarray(xyz, dtype=float), frame="arkit")

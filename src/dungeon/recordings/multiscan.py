@@ -21,6 +21,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from dungeon.errors import InputError
+from dungeon.recordings.base import iter_json_lines
 from dungeon.types import Trajectory
 
 RECORDING_ID_RE = re.compile(r"^(\d{8}T\d{6})([+-]\d{4})_([0-9A-Fa-f-]+)$")
@@ -358,46 +359,39 @@ def _read_camera_records(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.
     intr: list[list[float]] = []
     euler: list[list[float]] = []
     lines: list[int] = []
-    with open(path, "rb") as fh:
-        for lineno, raw in enumerate(fh, 1):
-            if not raw.strip():
-                continue
-            try:
-                rec = json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                raise InputError("not a JSON object (truncated line?)", path=path, line=lineno) from None
-            if not isinstance(rec, dict):
-                raise InputError("expected a JSON object a line", path=path, line=lineno)
-            ts = rec.get("timestamp")
-            if not isinstance(ts, int) or isinstance(ts, bool) or ts < 0:
-                raise InputError(f"expected an integer uptime in ns, got {ts!r}", path=path, line=lineno, field="timestamp")
-            if uptime and ts <= uptime[-1]:
+    for lineno, rec in iter_json_lines(path):
+        if not isinstance(rec, dict):
+            raise InputError("expected a JSON object a line", path=path, line=lineno)
+        ts = rec.get("timestamp")
+        if not isinstance(ts, int) or isinstance(ts, bool) or ts < 0:
+            raise InputError(f"expected an integer uptime in ns, got {ts!r}", path=path, line=lineno, field="timestamp")
+        if uptime and ts <= uptime[-1]:
+            raise InputError(
+                f"time goes backwards ({ts} after {uptime[-1]} ns): expected increasing timestamps",
+                path=path, line=lineno, field="timestamp",
+            )
+        tu = rec.get("timestamp_unix")
+        if tu is not None:
+            if not isinstance(tu, (int, float)) or isinstance(tu, bool) or not math.isfinite(tu):
+                raise InputError(f"expected whole epoch seconds, got {tu!r}", path=path, line=lineno, field="timestamp_unix")
+            if unix and tu < unix[-1]:
                 raise InputError(
-                    f"time goes backwards ({ts} after {uptime[-1]} ns): expected increasing timestamps",
-                    path=path, line=lineno, field="timestamp",
+                    f"wall clock goes backwards ({tu} after {unix[-1]})", path=path, line=lineno, field="timestamp_unix"
                 )
-            tu = rec.get("timestamp_unix")
-            if tu is not None:
-                if not isinstance(tu, (int, float)) or isinstance(tu, bool) or not math.isfinite(tu):
-                    raise InputError(f"expected whole epoch seconds, got {tu!r}", path=path, line=lineno, field="timestamp_unix")
-                if unix and tu < unix[-1]:
-                    raise InputError(
-                        f"wall clock goes backwards ({tu} after {unix[-1]})", path=path, line=lineno, field="timestamp_unix"
-                    )
-                unix.append(int(tu))
-            elif unix:
-                raise InputError("timestamp_unix missing here but present on earlier lines", path=path, line=lineno, field="timestamp_unix")
-            t = _floats(rec, "transform", 16, path, lineno)
-            lines.append(lineno)
-            k = _floats(rec, "intrinsics", 9, path, lineno)
-            if not all(math.isfinite(x) for x in k):
-                raise InputError("intrinsics must be finite", path=path, line=lineno, field="intrinsics")
-            uptime.append(ts)
-            tf.append(t)
-            intr.append(k)
-            e = rec.get("euler_angles")
-            if isinstance(e, list) and len(e) == 3:
-                euler.append([float(x) for x in e])
+            unix.append(int(tu))
+        elif unix:
+            raise InputError("timestamp_unix missing here but present on earlier lines", path=path, line=lineno, field="timestamp_unix")
+        t = _floats(rec, "transform", 16, path, lineno)
+        lines.append(lineno)
+        k = _floats(rec, "intrinsics", 9, path, lineno)
+        if not all(math.isfinite(x) for x in k):
+            raise InputError("intrinsics must be finite", path=path, line=lineno, field="intrinsics")
+        uptime.append(ts)
+        tf.append(t)
+        intr.append(k)
+        e = rec.get("euler_angles")
+        if isinstance(e, list) and len(e) == 3:
+            euler.append([float(x) for x in e])
     if not uptime:
         raise InputError("no camera records (empty .jsonl)", path=path)
     if unix and len(unix) != len(uptime):
