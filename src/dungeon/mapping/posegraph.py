@@ -341,8 +341,10 @@ def odometry_information(distance_m: float, dt_s: float, cfg: GraphConfig) -> np
     return np.diag(1.0 / sig ** 2)
 
 
-def _solve(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
-           loops: list[PairResult], cfg: GraphConfig, infos: list[np.ndarray] | None = None) -> list[np.ndarray]:
+def _pose_graph(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
+                loops: list[PairResult], loop_infos: list[np.ndarray], *, uncertain: bool,
+                odometry_scale: float = 1.0):
+    """An Open3D pose graph: one node per fragment, odometry edges, then loop edges."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -351,19 +353,32 @@ def _solve(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarr
         g.nodes.append(reg.PoseGraphNode(np.asarray(r, float)))
     for i, j, info in odometry:
         meas = invert(references[j]) @ references[i]
-        g.edges.append(reg.PoseGraphEdge(i, j, meas, info, uncertain=False))
-    for k, lp in enumerate(loops):
-        info = np.asarray(lp.information) if infos is None else infos[k]
+        g.edges.append(reg.PoseGraphEdge(i, j, meas, info * odometry_scale, uncertain=False))
+    for lp, info in zip(loops, loop_infos):
         g.edges.append(reg.PoseGraphEdge(lp.source, lp.target, np.asarray(lp.transformation),
-                                         info, uncertain=False))
+                                         info, uncertain=uncertain))
+    return g
+
+
+def _optimize(g, cfg: GraphConfig) -> None:
+    """Open3D's global Levenberg-Marquardt optimization of ``g`` in place."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    opt = reg.GlobalOptimizationOption(
+        max_correspondence_distance=cfg.icp_distances_m[-1], edge_prune_threshold=cfg.edge_prune_threshold,
+        preference_loop_closure=cfg.preference_loop_closure, reference_node=0)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        reg.global_optimization(g, reg.GlobalOptimizationLevenbergMarquardt(),
+                                reg.GlobalOptimizationConvergenceCriteria(), opt)
+
+
+def _solve(references: list[np.ndarray], odometry: list[tuple[int, int, np.ndarray]],
+           loops: list[PairResult], cfg: GraphConfig, infos: list[np.ndarray] | None = None) -> list[np.ndarray]:
+    loop_infos = [np.asarray(lp.information) if infos is None else infos[k] for k, lp in enumerate(loops)]
+    g = _pose_graph(references, odometry, loops, loop_infos, uncertain=False)
     if loops:
-        opt = reg.GlobalOptimizationOption(
-            max_correspondence_distance=cfg.icp_distances_m[-1],
-            edge_prune_threshold=cfg.edge_prune_threshold,
-            preference_loop_closure=cfg.preference_loop_closure, reference_node=0)
-        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            reg.global_optimization(g, reg.GlobalOptimizationLevenbergMarquardt(),
-                                    reg.GlobalOptimizationConvergenceCriteria(), opt)
+        _optimize(g, cfg)
     return [np.asarray(n.pose) for n in g.nodes]
 
 
@@ -534,24 +549,9 @@ def robust_prune(references: list[np.ndarray], odometry: list[tuple[int, int, np
     Odometry is softened (``robust_odometry_scale``) so that a large but real drift is not
     mistaken for an alias; aliases still cannot all be satisfied together and get pruned.
     """
-    import open3d as o3d
-
-    reg = o3d.pipelines.registration
-    g = reg.PoseGraph()
-    for r in references:
-        g.nodes.append(reg.PoseGraphNode(np.asarray(r, float)))
-    for i, j, info in odometry:
-        meas = invert(references[j]) @ references[i]
-        g.edges.append(reg.PoseGraphEdge(i, j, meas, info * cfg.robust_odometry_scale, uncertain=False))
-    for lp in loops:
-        g.edges.append(reg.PoseGraphEdge(lp.source, lp.target, np.asarray(lp.transformation),
-                                         loop_information(lp, cfg), uncertain=True))
-    opt = reg.GlobalOptimizationOption(
-        max_correspondence_distance=cfg.icp_distances_m[-1], edge_prune_threshold=cfg.edge_prune_threshold,
-        preference_loop_closure=cfg.preference_loop_closure, reference_node=0)
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        reg.global_optimization(g, reg.GlobalOptimizationLevenbergMarquardt(),
-                                reg.GlobalOptimizationConvergenceCriteria(), opt)
+    g = _pose_graph(references, odometry, loops, [loop_information(lp, cfg) for lp in loops],
+                    uncertain=True, odometry_scale=cfg.robust_odometry_scale)
+    _optimize(g, cfg)
     kept = {(e.source_node_id, e.target_node_id) for e in g.edges if e.uncertain}
     return {k for k, lp in enumerate(loops) if (lp.source, lp.target) in kept}
 
