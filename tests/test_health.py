@@ -15,35 +15,7 @@ from dungeon.freshness.changes import ChangeParams
 from dungeon.freshness.health import floor_plans, site_health
 from dungeon.types import FingerprintTable
 
-T0 = 1.7e9
-DAY = 86400.0
-AP_XY = {f"aa:00:00:00:00:{i:02d}": xy for i, xy in enumerate(
-    [(0, 0), (10, 0), (20, 0), (30, 0), (0, 12), (10, 12), (20, 12), (30, 12)], start=1)}
-B = list(AP_XY)
-
-
-def field(xy, aps=AP_XY, *, t=T0, seed=0, offsets=None) -> FingerprintTable:
-    """Log-distance RSSI with 1.5 dB noise at ``xy`` (unheard below -95 dBm), 2 s apart from ``t``."""
-    rng = np.random.default_rng(seed)
-    xy = np.asarray(xy, float).reshape(-1, 2)
-    names = list(aps)
-    ap = np.array([aps[b] for b in names], float)
-    d = np.linalg.norm(xy[:, None] - ap[None], axis=2)
-    rssi = -30.0 - 30.0 * np.log10(d + 1.0) + rng.normal(0, 1.5, d.shape)
-    for b, off in (offsets or {}).items():
-        rssi[:, names.index(b)] += off
-    rssi[rssi < -95] = np.nan
-    n = len(xy)
-    return FingerprintTable(
-        bssids=names, rssi=rssi.astype(np.float32), positions=np.column_stack([xy, np.zeros(n)]),
-        floors=np.zeros(n, np.int64), buildings=np.zeros(n, np.int64),
-        times=t + np.arange(n, dtype=float) * 2.0, ids=np.arange(n),
-    )
-
-
-def grid(x0, x1, y0, y1, step=1.0):
-    xs, ys = np.meshgrid(np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step))
-    return np.column_stack([xs.ravel(), ys.ravel()])
+from _radio_field import AP_XY, B, DAY, T0, field, grid
 
 
 @pytest.fixture()
