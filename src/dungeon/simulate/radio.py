@@ -20,20 +20,27 @@ Received power of radio ``a`` at point ``x`` (dBm)::
   scans ~1 m apart (median |difference| 2 dB for an AP heard in both), so its field varies over
   metres, not centimetres. Drawn as random Fourier features (a multivariate Cauchy spectrum
   gives exactly the exponential kernel), so it is evaluated anywhere cheaply.
-* ``F``: per-scan fast fading, Gaussian in dB, sigma 2 dB (Kaemarungsi & Krishnamurthy,
+* ``F``: per-scan fast fading, Gaussian in dB, sigma 1.5 dB (Kaemarungsi & Krishnamurthy,
   "Properties of indoor received signal strength for WLAN location fingerprinting",
-  MobiQuitous 2004; with the shadowing above, consecutive simulated scans then differ about as
-  much as the real table's do).
-* Slow change during a walk: each AP's level wanders (an Ornstein-Uhlenbeck process, 4 dB,
-  10 min): people in the corridors, doors, the controller's power adjustments. Two passes of one
-  place minutes apart differ by more than two consecutive scans do, as in the real table.
-* Body shadowing: the surveyor's body costs up to ``body_loss_db`` (15 dB) when the AP is behind
-  them (body-shadowing measurements at 2.4 GHz report 5-20 dB for a device held close to the
-  body; orientation effects of 5-10 dB in Kaemarungsi & Krishnamurthy 2004, ~5 dB in Bahl &
-  Padmanabhan, "RADAR", INFOCOM 2000). Passes of a corridor in opposite directions therefore
-  hear the APs differently, which is most of what makes the real hold-out hard.
-* AP density: one corridor AP every 14 m and one in a fifth of the rooms, so that a scan hears
-  about as many APs of one SSID as the real table's (median 15).
+  MobiQuitous 2004, report 1-3 dB at a fixed spot without people moving; with the shadowing and
+  the slow change below, consecutive simulated scans ~3 s apart still differ by a median 3 dB
+  for an AP heard in both and share ~57 % of their APs, as the real table's do).
+* Slow change during a walk: each AP's level wanders (an Ornstein-Uhlenbeck process, 8 dB,
+  2 min): people in the corridors, doors, the controller's power adjustments. Temporal RSSI
+  variation at a fixed spot with people around is several dB, up to ~10 dB from the AP's mean
+  (Kaemarungsi & Krishnamurthy 2004; Youssef & Agrawala, "The Horus WLAN location determination
+  system", MobiSys 2005, report deviations of up to ~10 dB over minutes). Measured on the real
+  Equad-01 table (W = 30 s hold-out, rows whose nearest row outside the window is within 0.5 m):
+  1-NN median 3.4 m, the same for passes in the same and in opposite directions (3.99 vs 3.87 m
+  within 3 m); the previous model (4 dB, 10 min, 15 dB body loss) gave 1.7 m for same-direction
+  and 4.2 m for opposite passes, so its hold-out depended on how a seed's walk happened to
+  revisit its corridors (w30 2.4-4.7 m per seed). With these values: ~3.0 m same, ~3.3 m opposite.
+* Body shadowing: the surveyor's body costs up to ``body_loss_db`` (8 dB) when the AP is behind
+  them (orientation effects of 5-10 dB in Kaemarungsi & Krishnamurthy 2004, ~5 dB in Bahl &
+  Padmanabhan, "RADAR", INFOCOM 2000; 15 dB made opposite passes far harder than same-direction
+  ones, which the real table does not show).
+* AP density: one corridor AP every 17 m and one in a fifth of the rooms, so that a scan hears
+  about as many APs of one SSID as the real table's (median 15, p10 9, p90 20).
 * Receiver sensitivity: detection probability is a logistic around -90 dBm (2 dB wide), a scan
   misses 15 % of the APs above it anyway (real consecutive scans share only ~57 % of their APs),
   and nothing below -95 dBm is reported (the real Equad-01 table has no reading below -95 dBm).
@@ -75,16 +82,16 @@ class RadioParams(Config):
     shadow_sigma_db: float = setting(4.0, help="log-normal shadowing sigma (dB)", ge=0)
     shadow_decorrelation_m: float = setting(8.0, help="shadowing decorrelation distance (m)", gt=0)
     shadow_features: int = setting(48, help="random Fourier features per AP for the shadowing field", ge=4)
-    fast_fading_db: float = setting(2.0, help="per-scan fast fading sigma (dB)", ge=0)
-    temporal_sigma_db: float = setting(4.0, help="slow change of each AP's signal during a walk (people, doors, "
+    fast_fading_db: float = setting(1.5, help="per-scan fast fading sigma (dB)", ge=0)
+    temporal_sigma_db: float = setting(8.0, help="slow change of each AP's signal during a walk (people, doors, "
                                        "power control; dB, 1 sigma)", ge=0)
-    temporal_tau_s: float = setting(600.0, help="... with this correlation time (s)", gt=0)
-    body_loss_db: float = setting(15.0, help="surveyor's body between phone and AP, AP behind (dB)", ge=0)
+    temporal_tau_s: float = setting(120.0, help="... with this correlation time (s)", gt=0)
+    body_loss_db: float = setting(8.0, help="surveyor's body between phone and AP, AP behind (dB)", ge=0)
     sensitivity_dbm: float = setting(-95.0, help="nothing weaker is reported (dBm)")
     detect_mid_dbm: float = setting(-90.0, help="50 % detection probability (dBm)")
     detect_width_db: float = setting(2.0, help="width of the detection logistic (dB)", gt=0)
     miss_prob: float = setting(0.15, help="an AP above sensitivity missed by a scan anyway", ge=0, lt=1)
-    ap_spacing_m: float = setting(14.0, help="one corridor AP every this many metres of corridor", gt=0)
+    ap_spacing_m: float = setting(17.0, help="one corridor AP every this many metres of corridor", gt=0)
     room_ap_fraction: float = setting(0.2, help="share of rooms with their own AP", ge=0, le=1)
     foreign_aps_per_1000m2: float = setting(2.5, help="printers, hotspots, neighbours (2.4 GHz, weak)", ge=0)
     ssids: tuple[str, ...] = setting(("DungeonNet", "DungeonNet-Guest"), help="SSIDs every infrastructure AP serves")
