@@ -61,15 +61,19 @@ class ClockEstimate:
 
 def estimate_offset(
     scans: Sequence[Scan], traj: Trajectory, *, search_s: float = 5.0, step_s: float = 0.1,
-    k: int = 3, exclude_s: float = 20.0, fill: float = -100.0,
+    k: int = 3, exclude_s: float = 20.0, fill: float = -100.0, near_m: float = 1.5, min_near_pairs: int = 8,
 ) -> ClockEstimate:
-    """Offset that makes signal-alike scans (far apart in time) closest in space.
+    """Offset that brings signal-alike scans (far apart in time) together in space.
 
     For each scan, its ``k`` nearest scans in signal space among those more than ``exclude_s``
     away in time are fixed once; for each candidate offset the positions are re-interpolated
-    and the median distance between these pairs is the cost. Revisits walked in opposite
-    directions make the minimum sharp; when the cost curve is flat the estimate is reported as
-    unidentifiable and the offset stays 0.
+    and the cost is one minus the mean closeness ``exp(-d^2 / 2 near_m^2)`` of these pairs: only
+    the pairs that come together (true revisits, walked in other directions) move it, whereas a
+    median over every pair followed the geometry of the many signal-alike pairs that are metres
+    apart (a realistic radio) and drifted to the edge of the search. The offset counts as
+    identified only when at least ``min_near_pairs`` pairs come within ``2 near_m`` at the best
+    offset and that offset lies inside the search range; otherwise (a short walk that never
+    revisits a place, a flat curve) the wall clocks are trusted: offset 0, method ``assumed``.
     """
     if len(scans) < 10:
         return ClockEstimate(0.0, "assumed", float("inf"), note="too few scans to estimate; assumed 0")
@@ -87,12 +91,17 @@ def estimate_offset(
     nn = np.argsort(d, axis=1)[:, :kk]
     valid = np.isfinite(np.take_along_axis(d, nn, axis=1))
     offsets = np.arange(-search_s, search_s + step_s / 2, step_s)
-    costs = []
+    costs, near = [], []
     for o in offsets:
         p = interpolate(traj, t + o, max_gap_s=np.inf).positions
         dist = np.linalg.norm(p[:, None, :] - p[nn], axis=2)
         m = valid & np.isfinite(dist)
-        costs.append(float(np.median(dist[m])) if m.sum() >= 10 else np.nan)
+        if m.sum() < 10:
+            costs.append(np.nan)
+            near.append(0)
+            continue
+        costs.append(1.0 - float(np.mean(np.exp(-0.5 * (dist[m] / near_m) ** 2))))
+        near.append(int((dist[m] < 2 * near_m).sum()))
     c = np.asarray(costs)
     curve = [(float(o), float(v)) for o, v in zip(offsets, c)]
     if np.all(~np.isfinite(c)):
@@ -100,8 +109,14 @@ def estimate_offset(
     best = int(np.nanargmin(c))
     lo, hi = np.nanmin(c), np.nanmax(c)
     # uncertainty: the offsets whose cost is within 5 % of the range above the minimum
-    near = offsets[np.isfinite(c) & (c <= lo + 0.05 * (hi - lo))]
-    unc = float(max(step_s / 2, (near.max() - near.min()) / 2))
-    if hi - lo < 0.05 * max(lo, 1e-6) or unc >= search_s * 0.8:
-        return ClockEstimate(0.0, "assumed", float("inf"), curve, "cost curve flat: offset not identifiable; assumed 0")
+    within = offsets[np.isfinite(c) & (c <= lo + 0.05 * (hi - lo))]
+    unc = float(max(step_s / 2, (within.max() - within.min()) / 2))
+    if near[best] < min_near_pairs:
+        return ClockEstimate(0.0, "assumed", float("inf"), curve,
+                             f"only {near[best]} signal-alike scan pairs meet within {2 * near_m:g} m (need "
+                             f"{min_near_pairs}): no revisits to estimate from; wall clocks trusted (offset 0)")
+    edge = min(best, len(offsets) - 1 - best) < 2
+    if edge or hi - lo < 0.05 * max(lo, 1e-6) or unc >= search_s * 0.8:
+        why = f"best offset at the edge of +-{search_s:g} s" if edge else "cost curve flat"
+        return ClockEstimate(0.0, "assumed", float("inf"), curve, f"{why}: offset not identifiable; assumed 0")
     return ClockEstimate(float(offsets[best]), "estimated", unc, curve)
