@@ -8,13 +8,18 @@ so the unknown is 4-DoF: a yaw about z and a translation. The search:
    gets the height offset (between a floor of the survey and a floor of the site) that fits best,
    so a survey of the upper floor, or of both, lands on the right storeys; plus the classic
    **FPFH + Fast Global Registration** result projected to 4-DoF;
+   when the survey has fingerprints, the WiFi field adds candidates the walls alone may rank too
+   low (:mod:`dungeon.mapping.placement`): the placement that fits the survey's positions to their
+   WiFi estimates (a robust rigid fit, on the storey its height says) with the peaks of a local
+   search around it, and the further correlative peaks the still-stable access points agree with;
 2. each hypothesis refined by **point-to-plane ICP** (projected back to yaw + translation) and
    scored by fitness / inlier RMSE;
-3. when several distinct hypotheses fit the geometry about equally (a symmetric building), the
-   **WiFi field** breaks the tie: the survey's fingerprints are localized against the site's
-   database by the product's localizer, and the hypothesis placing them nearest those estimates
-   wins. When the geometry is unambiguous it decides alone: an aged WiFi field (APs gone or moved
-   after ten days) is reported, never a veto;
+3. the choice (:func:`dungeon.mapping.placement.choose`): unambiguous geometry decides alone;
+   when several distinct hypotheses fit about equally (a symmetric building) the **WiFi field**
+   breaks the tie (the placement nearest the localizer's estimates, else the one the stable APs
+   agree with); a rival whose fit is merely plausible replaces the geometry winner only when both
+   WiFi measures clearly prefer it. An aged field (APs gone or moved after ten days) inflates every
+   placement's residual alike, so it is compared, never used as an absolute veto;
 4. a fitness / RMSE check (and an ambiguity check when no WiFi can decide) refuses a bad
    alignment with :class:`dungeon.errors.AlignmentError`; the fitness of every floor is reported.
 
@@ -34,11 +39,14 @@ from dungeon.config import Config, setting
 from dungeon.errors import AlignmentError, InputError
 from dungeon.mapping import correlative
 from dungeon.mapping.floorplan import floor_levels
+from dungeon.mapping.placement import (Hypothesis, WifiEvidence, choose, distinct, pick_by_wifi, refusal,
+                                       wifi_agreement, wifi_estimates, wifi_residual)
 from dungeon.mapping.rigid import transform_error
 from dungeon.types import ARKIT_TO_SITE, FingerprintTable, Trajectory, arkit_to_site
 
 __all__ = ["AlignParams", "AlignmentResult", "FloorFit", "Hypothesis", "align_clouds", "apply", "check",
-           "project_to_4dof", "trajectory_to_site", "transform_error", "yaw_transform"]
+           "project_to_4dof", "refusal", "trajectory_to_site", "transform_error", "wifi_agreement", "wifi_estimates",
+           "wifi_residual", "yaw_transform"]
 
 
 @dataclass(frozen=True)
@@ -82,37 +90,20 @@ class AlignParams(Config):
                                   "of agreeing readings beats the runner-up's by this", gt=0, lt=1)
     min_floor_fitness: float = setting(0.2, help="a survey floor fitting below this is reported as not aligned",
                                        ge=0, le=1)
+    wifi_peaks: int = setting(40, help="correlative peaks the WiFi field may pick further hypotheses from", ge=1)
+    wifi_picks: int = setting(2, help="... this many with the best stable-AP agreement (plus the lowest WiFi residual)",
+                              ge=0)
+    plausible_share: float = setting(0.6, help="... among those scoring >= this share of the best; a refined rival "
+                                     "fitting >= this share of the best fitness is plausible", gt=0, le=1)
+    overrule_agreement: float = setting(0.15, help="a plausible rival replaces the placements that fit best when its "
+                                        "share of agreeing readings beats each of theirs by this and its WiFi residual "
+                                        "is lower", gt=0, le=1)
+    seed_hypotheses: int = setting(2, help="the WiFi-seeded placement (a rigid fit of the survey's positions to their "
+                                   "WiFi estimates) and this many peaks of a search around it are refined too", ge=0)
+    seed_yaw_deg: float = setting(10.0, help="... that search's yaw range (+-deg)", gt=0, le=180)
+    seed_shift_m: float = setting(5.0, help="... and shift range (m)", gt=0)
     use_fgr: bool = setting(True, help="add the FPFH + FGR hypothesis")
     refuse_ambiguous: bool = setting(True, help="refuse when the geometry is ambiguous and WiFi cannot decide")
-
-
-@dataclass
-class Hypothesis:
-    """One candidate alignment and its scores."""
-
-    transform: np.ndarray
-    source: str  # 'correlative' | 'fgr'
-    coarse_score: float = 0.0
-    fitness: float = 0.0
-    rmse: float = float("inf")
-    wifi_residual_m: float | None = None
-    wifi_agreement: float | None = None  # share of the survey's readings that agree with the site's nearby
-
-    @property
-    def yaw_deg(self) -> float:
-        """Rotation about z in degrees."""
-        return math.degrees(math.atan2(self.transform[1, 0], self.transform[0, 0]))
-
-    def as_dict(self) -> dict:
-        """JSON-friendly summary."""
-        return {
-            "source": self.source, "yaw_deg": round(self.yaw_deg, 3),
-            "translation": [round(float(v), 4) for v in self.transform[:3, 3]],
-            "coarse_score": round(self.coarse_score, 4), "fitness": round(self.fitness, 4),
-            "rmse": round(self.rmse, 4) if math.isfinite(self.rmse) else None,
-            "wifi_residual_m": None if self.wifi_residual_m is None else round(self.wifi_residual_m, 3),
-            "wifi_agreement": None if self.wifi_agreement is None else round(self.wifi_agreement, 4),
-        }
 
 
 @dataclass(frozen=True)
@@ -252,27 +243,45 @@ def _height_offset(m: np.ndarray, src_band: np.ndarray, tgt_band: np.ndarray, of
     return best
 
 
-def correlative_hypotheses(src: np.ndarray, tgt: np.ndarray, p: AlignParams) -> list[Hypothesis]:
-    """Best yaw + translation peaks of the wall-raster correlation; z from the best-fitting pair of floors."""
+def correlative_hypotheses(src: np.ndarray, tgt: np.ndarray, p: AlignParams, top: int | None = None,
+                           around: np.ndarray | None = None) -> list[Hypothesis]:
+    """The ``top`` (default ``hypotheses``) best yaw + translation peaks of the wall-raster correlation,
+    best first; z from the best-fitting pair of floors.
+
+    ``around`` (4x4): search only near that placement (yaw within ``seed_yaw_deg``, shift within
+    ``seed_shift_m``) and on the storey its height says; the placement itself comes first, then
+    the peaks, all labelled ``'wifi-seed'``.
+    """
     s_lv, t_lv = _levels(src, p.band), _levels(tgt, p.band)
     s_band, t_band = _bands(src, s_lv, p.band), _bands(tgt, t_lv, p.band)
+    pre = np.eye(4) if around is None else project_to_4dof(around)
+    placed = apply(pre, s_band)[:, :2]
+    if around is None:
+        yaws, limit = np.radians(np.arange(0.0, 360.0, p.yaw_step_deg)), {}
+    else:
+        yaws = np.radians(np.arange(-p.seed_yaw_deg, p.seed_yaw_deg + 1e-9, p.yaw_step_deg))
+        limit = {"max_shift": p.seed_shift_m}
     peaks = correlative.search(
-        s_band[:, :2], t_band[:, :2], yaws=np.radians(np.arange(0.0, 360.0, p.yaw_step_deg)), cell=p.grid,
-        sigma=p.grid, top=p.hypotheses, per_yaw=p.peaks_per_yaw, min_sep_m=p.peak_separation_m,
-        min_sep_deg=p.peak_separation_deg)
+        placed, t_band[:, :2], yaws=yaws, cell=p.grid, sigma=p.grid, top=top or p.hypotheses,
+        per_yaw=p.peaks_per_yaw, min_sep_m=p.peak_separation_m, min_sep_deg=p.peak_separation_deg, **limit)
     offsets = sorted({round(b - a, 2) for a in s_lv for b in t_lv})
     rng = np.random.default_rng(0)
     sample = s_band[rng.choice(len(s_band), min(len(s_band), 8000), replace=False)]
     t_sample = t_band[rng.choice(len(t_band), min(len(t_band), 20000), replace=False)]
     out = []
-    for pk in peaks:
-        m2 = pk.matrix()
+    for pk in ([] if around is None else [None]) + peaks:
+        m2 = np.eye(3) if pk is None else pk.matrix()
         m = np.eye(4)
         m[:2, :2] = m2[:2, :2]
         m[:2, 3] = m2[:2, 2]
-        dz, _ = _height_offset(m, sample, t_sample, offsets, 2 * p.grid)
-        m[2, 3] = dz
-        out.append(Hypothesis(m, "correlative", coarse_score=pk.score))
+        m = m @ pre
+        if around is None:
+            m[2, 3] = 0.0
+            m[2, 3] = _height_offset(m, sample, t_sample, offsets, 2 * p.grid)[0]
+        else:  # the storey the WiFi field says: the pair of floors nearest its height difference
+            m[2, 3] = min(offsets, key=lambda dz: abs(dz - pre[2, 3]))
+        out.append(Hypothesis(m, "correlative" if around is None else "wifi-seed",
+                              coarse_score=0.0 if pk is None else pk.score))
     return out
 
 
@@ -309,69 +318,13 @@ def refine(h: Hypothesis, s_pcd: Any, t_pcd: Any, voxel: float, eval_dist: float
                       float(ev.inlier_rmse) if ev.fitness > 0 else float("inf"))
 
 
-def _distinct_t(a: np.ndarray, b: np.ndarray, yaw_tol_deg: float, t_tol: float) -> bool:
-    r, t = transform_error(a, b)
-    return r > yaw_tol_deg or t > t_tol
-
-
 def _unique(hyps: list[Hypothesis], p: AlignParams) -> list[Hypothesis]:
     hyps = sorted(hyps, key=lambda h: (-h.fitness, h.rmse))
     uniq: list[Hypothesis] = []
     for h in hyps:
-        if all(_distinct_t(h.transform, u.transform, p.same_yaw_deg, p.same_shift_m) for u in uniq):
+        if all(distinct(h.transform, u.transform, p.same_yaw_deg, p.same_shift_m) for u in uniq):
             uniq.append(h)
     return uniq
-
-
-# -- WiFi ------------------------------------------------------------------------------------------
-def wifi_estimates(survey: FingerprintTable, site: FingerprintTable, k: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """Site-frame positions of the survey's fingerprints by the product's localizer fitted on the site.
-
-    Returns (positions (M, 3), rows of ``survey`` they belong to, APs in common).
-    """
-    from dungeon.localize.knn import KNNLocalizer
-
-    common = len(set(survey.bssids) & set(site.bssids))
-    if not common or len(site) == 0 or len(survey) == 0:
-        return np.zeros((0, 3)), np.zeros(0, int), common
-    est = KNNLocalizer(k=min(k, len(site))).fit(site).predict_arrays(survey)
-    rows = np.flatnonzero(est["known"])
-    return np.asarray(est["positions"])[rows], rows, common
-
-
-def wifi_residual(t: np.ndarray, own_positions: np.ndarray, anchors: np.ndarray) -> float:
-    """Median 2-D distance between the survey's positions under ``t`` and their WiFi estimates."""
-    moved = apply(t, own_positions)
-    return float(np.median(np.linalg.norm(moved[:, :2] - anchors[:, :2], axis=1)))
-
-
-def wifi_agreement(t: np.ndarray, survey: FingerprintTable, site: FingerprintTable, p: AlignParams) -> float | None:
-    """Share of the survey's readings that agree (within ``agree_db``) with site fingerprints near where ``t`` puts them.
-
-    Only access points heard on both sides count, so the APs still stable carry the decision: a
-    moved or re-powered AP disagrees under every placement alike, while the right placement puts
-    each scan where the stable APs read the same. None with too few pairs to tell.
-    """
-    from scipy.spatial import cKDTree
-
-    common = sorted(set(survey.bssids) & set(site.bssids))
-    if not common or len(site) == 0:
-        return None
-    si, ti = {b: j for j, b in enumerate(survey.bssids)}, {b: j for j, b in enumerate(site.bssids)}
-    q = np.asarray(survey.rssi, float)[:, [si[b] for b in common]]
-    d = np.asarray(site.rssi, float)[:, [ti[b] for b in common]]
-    placed = apply(t, np.asarray(survey.positions, float))
-    tree = cKDTree(np.asarray(site.positions, float)[:, :2])
-    agree = total = 0
-    for i, near in enumerate(tree.query_ball_point(placed[:, :2], p.agree_radius_m)):
-        near = [j for j in near if abs(site.positions[j, 2] - placed[i, 2]) < 2.0]
-        if not near:
-            continue
-        both = ~np.isnan(q[i])[None] & ~np.isnan(d[near])
-        diff = np.abs(np.nan_to_num(q[i])[None] - np.nan_to_num(d[near]))
-        agree += int((both & (diff <= p.agree_db)).sum())
-        total += int(both.sum())
-    return agree / total if total >= 50 else None
 
 
 def floor_fits(src: np.ndarray, t_pcd: Any, t: np.ndarray, p: AlignParams) -> list[FloorFit]:
@@ -409,87 +362,42 @@ def align_clouds(
     src = _finite(source, "source")
     tgt = _finite(target, "target")
     step = progress or (lambda msg: None)
+    wifi = WifiEvidence.of(survey_fps, site_fps, p)
     step("correlative search")
-    hyps = correlative_hypotheses(src, tgt, p)
+    peaks = correlative_hypotheses(src, tgt, p, top=max(p.hypotheses, p.wifi_peaks if wifi else 0))
+    hyps = peaks[: p.hypotheses]
+    picked = pick_by_wifi(peaks[p.hypotheses:], peaks[0].coarse_score, wifi, p) if wifi and peaks else []
+    seed = wifi.seed() if wifi is not None else None
+    if seed is not None:  # where the WiFi field puts the walk, snapped to the walls nearby
+        step("WiFi-seeded search")
+        picked += correlative_hypotheses(src, tgt, p, top=p.seed_hypotheses, around=seed)
     if p.use_fgr:
         step("FPFH + FGR")
         hyps.append(fgr_hypothesis(src, tgt, p))
     step("ICP")
     sc, tc = _pcd(src, p.coarse_voxel, max_points=p.max_source_points // 2), _pcd(tgt, p.coarse_voxel)
-    coarse = _unique([refine(h, sc, tc, p.coarse_voxel, 2 * p.coarse_voxel, iters=p.icp_iterations) for h in hyps], p)
-    if coarse[0].fitness < p.min_fitness:  # coarse fitness (wider inlier radius) bounds the fine one
+    geo = _unique([refine(h, sc, tc, p.coarse_voxel, 2 * p.coarse_voxel, iters=p.icp_iterations) for h in hyps], p)
+    extra = [h for h in _unique([refine(h, sc, tc, p.coarse_voxel, 2 * p.coarse_voxel, iters=p.icp_iterations)
+                                 for h in picked], p)
+             if all(distinct(h.transform, g.transform, p.same_yaw_deg, p.same_shift_m) for g in geo)]
+    best = max(geo + extra, key=lambda h: h.fitness)
+    if best.fitness < p.min_fitness:  # coarse fitness (wider inlier radius) bounds the fine one
         raise refusal(
-            f"alignment refused: no hypothesis fits (best fitness {coarse[0].fitness:.2f} at "
-            f"{2 * p.coarse_voxel:g} m, need >= {p.min_fitness}) - is the survey of this site?", coarse[0])
-    # only hypotheses that can still compete get the (costly) fine refinement
-    coarse = [h for h in coarse if h.fitness >= p.fine_share * coarse[0].fitness][: p.fine_hypotheses]
+            f"alignment refused: no hypothesis fits (best fitness {best.fitness:.2f} at "
+            f"{2 * p.coarse_voxel:g} m, need >= {p.min_fitness}) - is the survey of this site?", best)
+    # only hypotheses that can still compete get the (costly) fine refinement; the WiFi's own
+    # candidates whose fit is plausible too, in places of their own (they never displace geometry's)
+    fine = [h for h in geo if h.fitness >= p.fine_share * geo[0].fitness][: p.fine_hypotheses]
+    for kind, n in (("wifi-picked", p.wifi_picks), ("wifi-seed", p.seed_hypotheses + 1)):
+        fine += [h for h in extra if h.source == kind and h.fitness >= p.plausible_share * best.fitness][:n]
     s_pcd, t_pcd = _pcd(src, p.voxel, max_points=p.max_source_points), _pcd(tgt, p.voxel)
     uniq = _unique([refine(h, s_pcd, t_pcd, p.voxel, p.eval_dist, stages=(2.0, 1.0), iters=p.icp_iterations)
-                    for h in coarse], p)
-    best = uniq[0]
-    # rivals: alignments that fit about as well and are really different (a mirror image, a
-    # corridor shift), not a second ICP minimum next to the best one
-    competing = [best]
-    for h in uniq[1:]:
-        if h.fitness >= p.ambiguity_ratio * best.fitness and all(
-            _distinct_t(h.transform, c.transform, p.rival_yaw_deg, p.rival_shift_m) for c in competing
-        ):
-            competing.append(h)
-    decided_by = "geometry"
-    anchors = rows = None
-    n_common = 0
-    if survey_fps is not None and site_fps is not None and len(survey_fps):
-        anchors, rows, n_common = wifi_estimates(survey_fps, site_fps, p.wifi_k)
-    if anchors is not None and len(anchors) and n_common >= p.min_common_aps:
-        step("WiFi check")
-        own = np.asarray(survey_fps.positions)[rows]
-        for h in uniq:
-            h.wifi_residual_m = wifi_residual(h.transform, own, anchors)
-        if len(competing) > 1:  # the geometry cannot tell: the WiFi field breaks the tie
-            competing.sort(key=lambda h: h.wifi_residual_m)
-            first, second = competing[0], competing[1]
-            if first.wifi_residual_m < p.wifi_margin * second.wifi_residual_m:
-                best, decided_by = first, "wifi"
-            else:  # an aged field places everything badly: ask the APs that are still stable
-                step("WiFi: stable access points")
-                for h in competing:
-                    h.wifi_agreement = wifi_agreement(h.transform, survey_fps, site_fps, p)
-                ranked = sorted(competing, key=lambda h: -(h.wifi_agreement or 0.0))
-                a, b = ranked[0].wifi_agreement, ranked[1].wifi_agreement
-                if a is not None and (b is None or a >= b + p.agree_margin):
-                    best, decided_by = ranked[0], "wifi (stable APs)"
-                elif p.refuse_ambiguous:
-                    raise refusal(
-                        f"ambiguous alignment: {len(competing)} hypotheses fit the geometry (fitness "
-                        f"{first.fitness:.2f} vs {second.fitness:.2f}) and the WiFi field does not separate them "
-                        f"({first.wifi_residual_m:.1f} m vs {second.wifi_residual_m:.1f} m; agreeing readings "
-                        f"{_share(a)} vs {_share(b)})", best)
-                else:
-                    best = first
-    elif len(competing) > 1 and p.refuse_ambiguous:
-        raise refusal(
-            f"ambiguous alignment: {len(competing)} distinct hypotheses fit the geometry about equally "
-            f"(fitness {competing[0].fitness:.2f} vs {competing[1].fitness:.2f}; yaw {competing[0].yaw_deg:.0f} vs "
-            f"{competing[1].yaw_deg:.0f} deg), a symmetric building, and no shared WiFi fingerprints to decide", best)
+                    for h in fine], p)
+    best, decided_by = choose(uniq, wifi, p, step)
     result = AlignmentResult(best.transform, best.fitness, best.rmse, decided_by, best.wifi_residual_m, uniq,
                              floor_fits(src, t_pcd, best.transform, p))
     check(result, p)
     return result
-
-
-def refusal(message: str, candidate: Hypothesis | None) -> AlignmentError:
-    """The :class:`AlignmentError` refusing a survey; ``candidate`` (attribute) is the placement refused.
-
-    Callers that know the truth (the demo, benchmarks) can report how far off the refused
-    placement was; nothing is written either way.
-    """
-    err = AlignmentError(message, field="survey")
-    err.candidate = candidate
-    return err
-
-
-def _share(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.0f} %"
 
 
 def check(result: AlignmentResult, p: AlignParams) -> None:
