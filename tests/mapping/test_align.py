@@ -68,7 +68,7 @@ def test_symmetric_building_needs_wifi():
     mirror = [h for h in res.hypotheses if al.transform_error(h.transform, TRUE)[0] > 170]
     print(f"\nsynthetic symmetric: rotation error {rot:.3f} deg, translation error {trans:.3f} m; WiFi residual "
           f"{res.wifi_residual_m:.2f} m vs mirror {mirror[0].wifi_residual_m:.2f} m (fitness {res.fitness:.2f} vs {mirror[0].fitness:.2f})")
-    assert res.decided_by == "wifi"
+    assert res.decided_by == "wifi (clear)"  # the mirror is over 3x farther from the WiFi estimates
     assert rot < 0.5 and trans < 0.1
     assert mirror and mirror[0].fitness > 0.85 * res.fitness  # the mirror really fits the geometry
     assert mirror[0].wifi_residual_m > 3 * res.wifi_residual_m

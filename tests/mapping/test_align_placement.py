@@ -10,7 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
+from dungeon.errors import AlignmentError
 from dungeon.mapping import align as al
 from dungeon.mapping import placement as pl
 from dungeon.mapping import synthscene as ss
@@ -101,3 +103,25 @@ def test_wifi_seed_recovers_the_placement_and_storey_despite_outliers():
     yaw, shift = pl.rigid_2d(own[:, :2], anchors[:, :2])
     assert off(al.yaw_transform(yaw, (*shift, 3.6))) > 1.5 * off(m)
     assert pl.wifi_seed(own[:3], anchors[:3]) is None  # too few scans to fit
+
+
+def test_a_clear_wifi_tie_break_is_not_held_to_the_absolute_residual_limit():
+    """Ageing inflates every placement's residual: the right one 7 m off, the wrong one over twice that."""
+    later, site = _fingerprints(aged_share=0.5)
+    p = al.AlignParams(max_wifi_residual_m=5.0)
+    wifi = pl.WifiEvidence.of(later, site, p)
+
+    def tie():  # the geometry cannot tell them apart
+        return [pl.Hypothesis(WRONG.copy(), "correlative", fitness=0.47, rmse=0.1),
+                pl.Hypothesis(TRUE.copy(), "correlative", fitness=0.46, rmse=0.1)]
+
+    best, by = pl.choose(tie(), wifi, p)
+    assert by == "wifi (clear)" and al.transform_error(best.transform, TRUE)[0] < 1e-6
+    assert best.wifi_residual_m > p.max_wifi_residual_m
+    al.check(al.AlignmentResult(best.transform, best.fitness, best.rmse, by, best.wifi_residual_m), p)
+    # a margin that is not clear: the absolute limit applies and the alignment is refused
+    strict = p.replace(wifi_clear_margin=0.2)
+    best, by = pl.choose(tie(), wifi, strict)
+    assert by == "wifi"
+    with pytest.raises(AlignmentError, match="WiFi field"):
+        al.check(al.AlignmentResult(best.transform, best.fitness, best.rmse, by, best.wifi_residual_m), strict)

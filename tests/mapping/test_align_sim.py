@@ -151,5 +151,5 @@ def test_symmetric_building_mirror_is_resolved_by_wifi(tmp_path, capsys):
         print(f"\nsimulated symmetric building: rotation error {rot:.2f} deg, translation error {trans:.2f} m; fitness "
               f"{info['fitness']:.3f} vs mirror {mirror[0]['fitness']:.3f}, WiFi residual {info['wifi_residual_m']:.1f} m "
               f"vs mirror {mirror[0]['wifi_residual_m']:.1f} m")
-    assert info["decided_by"] == "wifi" and rot < 2.0 and trans < 0.6
+    assert info["decided_by"] in ("wifi", "wifi (clear)") and rot < 2.0 and trans < 0.6
     assert mirror[0]["fitness"] > 0.85 * info["fitness"] and mirror[0]["wifi_residual_m"] > 2 * info["wifi_residual_m"]

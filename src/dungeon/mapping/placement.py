@@ -241,8 +241,10 @@ def choose(uniq: list[Hypothesis], wifi: WifiEvidence | None, p: "AlignParams",
        every one of them: agreement higher by ``overrule_agreement`` and a lower residual (a field
        that merely disagrees everywhere overrules nothing).
     3. Competing rivals: the WiFi residual breaks the tie (winner below ``wifi_margin`` x the
-       runner-up's), else the stable-AP agreement (``agree_margin``), else refused (or, with
-       ``refuse_ambiguous`` off, the best residual).
+       runner-up's; ``'wifi (clear)'`` below ``wifi_clear_margin`` x, which :func:`check
+       <dungeon.mapping.align.check>` does not hold to ``max_wifi_residual_m``), else the
+       stable-AP agreement (``agree_margin``), else refused (or, with ``refuse_ambiguous`` off,
+       the best residual).
     """
     best = uniq[0]
     competing = [best]
@@ -280,6 +282,8 @@ def choose(uniq: list[Hypothesis], wifi: WifiEvidence | None, p: "AlignParams",
         return best, "geometry"
     competing.sort(key=lambda h: h.wifi_residual_m)  # the geometry cannot tell: the WiFi field breaks the tie
     first, second = competing[0], competing[1]
+    if first.wifi_residual_m < p.wifi_clear_margin * second.wifi_residual_m:
+        return first, "wifi (clear)"  # however aged the field, the others are several times farther off
     if first.wifi_residual_m < p.wifi_margin * second.wifi_residual_m:
         return first, "wifi"
     step("WiFi: stable access points")  # an aged field places everything badly
