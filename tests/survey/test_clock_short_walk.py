@@ -63,3 +63,19 @@ def test_short_walk_gets_no_made_up_clock_offset(walk: Path):
     err = np.linalg.norm(pos_b - truth, axis=1)
     # validated (seeds 3, 7, 11, 21 x days 1, 2, 10): medians 0.2-1.9 m after, 2.4-5.5 m before
     assert np.median(err) < 2.0, np.median(err)
+
+
+def test_scans_record_where_their_rssi_was_generated(walk: Path):
+    """truth/scans.npz: ``pos_building_rssi`` lies on the walk 0.7-1.65 s before the scan's end
+    (the 5 GHz and 2.4 GHz sweeps), ``pos_building`` at the end; the demo's truth takes the former."""
+    z = np.load(walk / "truth" / "scans.npz")
+    poses = np.load(walk / "truth" / "poses.npz")
+    tt = poses["times_ns"] / 1e9
+    inside = (z["times"] - 1.7 > tt[0]) & (z["times"] < tt[-1])
+    lags = np.linspace(0.6, 1.7, 23)
+    on_walk = np.stack([np.stack([np.interp(z["times"][inside] - u, tt, poses["pos_building"][:, k]) for k in range(3)], 1)
+                        for u in lags], 1)  # (S, lags, 3)
+    gap = np.linalg.norm(on_walk - z["pos_building_rssi"][inside][:, None], axis=2)
+    assert np.median(gap.min(axis=1)) < 0.05 and np.quantile(gap.min(axis=1), 0.9) < 0.5
+    # ... and not at the scan's end: the walker moves ~1.2 m/s, so over a metre before it (median)
+    assert np.median(np.linalg.norm(z["pos_building_rssi"] - z["pos_building"], axis=1)) > 0.8

@@ -11,7 +11,9 @@
   the building frame (z up);
 * ``clock.json``: the phone and iPad clock offsets (and boot times);
 * ``aps.json``: every radio that day; ``walls.json``: the wall map; ``building.json``: parameters;
-* ``scans.npz`` (extra): each fresh WiFi scan's true time, building-frame position and RSSI.
+* ``scans.npz`` (extra): each fresh WiFi scan's true time, building-frame position (at the scan's
+  end, ``pos_building``; where its heard RSSI was generated, the 2.4 GHz sweep 1.65 s and 5 GHz
+  0.7 s earlier, averaged over its readings: ``pos_building_rssi``) and RSSI.
 
 Deterministic for a seed: every random draw comes from generators seeded by (seed, day, purpose).
 """
@@ -95,6 +97,7 @@ class WifiWalk:
     w0: float
     w1: float
     dwell: np.ndarray  # (R,) seconds before the scan's end at which each radio was heard
+    rssi_pos: np.ndarray | None = None  # (S, 3) building frame: mean of where each scan's heard RSSI was generated
 
 
 def wifi_walk(
@@ -133,7 +136,10 @@ def wifi_walk(
     mean = np.where(is5[None], radio.mean_rssi(p5, building, heading=h5), radio.mean_rssi(p24, building, heading=h24))
     mean = mean + radio.slow_change(st, np.random.default_rng([seed, day, 8]))
     rssi = radio.scan(mean, np.random.default_rng([seed, day, 3]), device_offset_db)
-    return WifiWalk(walk, T, st, spos, radio, rssi, ipad_off, phone_off, ipad_boot, phone_boot, w0, w1, dwell)
+    heard5 = (~np.isnan(rssi) & is5[None]).sum(1)[:, None]
+    heard24 = (~np.isnan(rssi) & ~is5[None]).sum(1)[:, None]
+    rssi_pos = np.where(heard5 + heard24 > 0, (heard24 * p24 + heard5 * p5) / np.maximum(heard5 + heard24, 1), spos)
+    return WifiWalk(walk, T, st, spos, radio, rssi, ipad_off, phone_off, ipad_boot, phone_boot, w0, w1, dwell, rssi_pos)
 
 
 def simulate_day(
@@ -194,7 +200,7 @@ def simulate_day(
         reported_c2w=walk.reported_c2w, pos_building=walk.pos_b,
     )
     np.savez_compressed(
-        truth / "scans.npz", times=st, pos_building=spos, rssi=rssi, bssids=np.array(radio.bssids),
+        truth / "scans.npz", times=st, pos_building=spos, pos_building_rssi=w.rssi_pos, rssi=rssi, bssids=np.array(radio.bssids),
         tick_times=ticks.tick_times, tick_scan=ticks.scan_index,
     )
     _write_json(truth / "transform.json", {

@@ -69,12 +69,15 @@ def true_scan_positions(scenario: Scenario, day: int, scans: list[dict], approx_
     Each query is matched to the simulated fresh scan within ``window_s`` of its approximate
     true time whose readings are nearest (exact for a one-scan fingerprint); NaN when none.
     This is the truth that includes the pairing error of the ingest (clock offset, scan timing).
+    The position is where the scan's RSSI was generated (``pos_building_rssi``: its 2.4 GHz and
+    5 GHz sweeps, 1.65 s and 0.7 s before the scan ends), not the scan's end, which lies about
+    1.5 s further along the walk (scenarios written before that field: the scan's end).
     """
     z = np.load(scenario.day(day).truth / "scans.npz")
     col = {str(b): j for j, b in enumerate(z["bssids"])}
     sim = np.nan_to_num(np.asarray(z["rssi"], float), nan=-100.0)
     t_sim = np.asarray(z["times"], float)
-    site = building_to_site(scenario, z["pos_building"])
+    site = building_to_site(scenario, z["pos_building_rssi"] if "pos_building_rssi" in z.files else z["pos_building"])
     out = np.full((len(scans), 3), np.nan)
     for i, (scan, t) in enumerate(zip(scans, np.asarray(approx_true_s, float))):
         cand = np.flatnonzero(np.abs(t_sim - t) < window_s)
