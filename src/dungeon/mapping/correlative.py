@@ -78,18 +78,29 @@ def search(src_xy: np.ndarray, tgt_xy: np.ndarray, *, yaws: np.ndarray, cell: fl
     # the source lives in a fixed square raster around the pivot; its cell (0, 0) is lattice cell q0
     side = int(math.ceil(2 * r_max / cell)) + 2
     q0 = np.floor((piv - r_max - lo) / cell).astype(int)
-    ph, pw = _fft_size(shape[0] + side), _fft_size(shape[1] + side)
-    f_like = np.fft.rfft2(like, s=(ph, pw))
     if max_shift is not None:
         p = int(round(max_shift / cell))
         oi = np.arange(q0[0] - p, q0[0] + p + 1)
         oj = np.arange(q0[1] - p, q0[1] + p + 1)
         gi, gj = np.meshgrid(oi - q0[0], oj - q0[1], indexing="ij")
         prior = 1.0 - shift_penalty * (gi ** 2 + gj ** 2) / max(p * p, 1)
+        # only the field the shifted source can reach enters the correlation: crop it (the same
+        # sums over a 3-4x smaller FFT); lags then count from the window's corner (li, lj)
+        n = side + 2 * p
+        win = np.zeros((n, n), np.float32)
+        a0, b0 = q0 - p
+        ia, ja = max(a0, 0), max(b0, 0)
+        ib, jb = min(a0 + n, shape[0]), min(b0 + n, shape[1])
+        win[ia - a0:ib - a0, ja - b0:jb - b0] = like[ia:ib, ja:jb]
+        like, li, lj = win, oi - a0, oj - b0
+        ph = pw = _fft_size(n)
     else:
+        ph, pw = _fft_size(shape[0] + side), _fft_size(shape[1] + side)
         oi = np.arange(-side + 1, shape[0])
         oj = np.arange(-side + 1, shape[1])
+        li, lj = oi, oj
         prior = None
+    f_like = np.fft.rfft2(like, s=(ph, pw))
     foot = max(1, int(round(min_sep_m / cell)))
     cands: list[tuple[float, float, np.ndarray]] = []
     n_src = float(len(rel))
@@ -101,7 +112,7 @@ def search(src_xy: np.ndarray, tgt_xy: np.ndarray, *, yaws: np.ndarray, cell: fl
         img = np.zeros((side, side), np.float32)
         img[q[ok, 0], q[ok, 1]] = 1.0
         corr = np.fft.irfft2(np.conj(np.fft.rfft2(img, s=(ph, pw))) * f_like, s=(ph, pw))
-        vol = corr[np.ix_(oi % ph, oj % pw)] / n_src
+        vol = corr[np.ix_(li % ph, lj % pw)] / n_src
         if prior is not None:
             vol = vol * prior
         peaks = (vol == ndimage.maximum_filter(vol, size=2 * foot + 1, mode="constant", cval=-np.inf))

@@ -152,6 +152,47 @@ def pair_consistency(a: PairResult, b: PairResult, references: Sequence[np.ndarr
     return float(np.sqrt(max(v @ np.linalg.solve(cov, v), 0.0)))
 
 
+def pair_consistencies(loops: Sequence[PairResult], references: Sequence[np.ndarray], odo_cov: np.ndarray,
+                       covs: Sequence[np.ndarray], pairs: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """:func:`pair_consistency` of many loop pairs at once: (P,) Mahalanobis distances of ``pairs`` (P, 2).
+
+    The same cycle test, batched (the pairwise test over every two loops of a long survey is
+    quadratic in the loops: one Python call per pair took most of the pose-graph stage).
+    """
+    from scipy.spatial.transform import Rotation
+
+    pairs = np.asarray(pairs, int).reshape(-1, 2)
+    out = np.zeros(len(pairs))
+    if not len(pairs):
+        return out
+    ra = np.asarray([np.asarray(r, float) for r in references])
+    src = np.array([lp.source for lp in loops])
+    tgt = np.array([lp.target for lp in loops])
+    x = np.asarray([np.asarray(lp.transformation, float) for lp in loops])
+    x_inv = invert(x)
+    c = np.asarray(covs, float)
+    # chain sigmas between fragments: differences of the cumulated per-edge sigmas
+    steps = np.sqrt(np.clip(np.diagonal(odo_cov, axis1=1, axis2=2), 0, None)) if len(odo_cov) else np.zeros((0, 6))
+    cum = np.concatenate([np.zeros((1, 6)), np.cumsum(steps, axis=0)])
+
+    def chain(u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        lo, hi = np.minimum(u, w), np.maximum(u, w)
+        return (cum[hi] - cum[lo]) ** 2
+
+    for k in range(0, len(pairs), chunk):
+        a, b = pairs[k:k + chunk, 0], pairs[k:k + chunk, 1]
+        ss = invert(ra[src[a]]) @ ra[src[b]]
+        tt = invert(ra[tgt[a]]) @ ra[tgt[b]]
+        e = invert(ss) @ x_inv[a] @ tt @ x[b]
+        v = np.concatenate([Rotation.from_matrix(e[:, :3, :3]).as_rotvec(), e[:, :3, 3]], axis=1)
+        cov = c[a] + c[b]
+        diag = chain(src[a], src[b]) + chain(tgt[a], tgt[b])
+        cov[:, np.arange(6), np.arange(6)] += diag
+        m = np.einsum("pi,pi->p", v, np.linalg.solve(cov, v[..., None])[..., 0])
+        out[k:k + chunk] = np.sqrt(np.maximum(m, 0.0))
+    return out
+
+
 def _weak_translation(lp: PairResult) -> np.ndarray:
     h = np.asarray(lp.information, float)[3:, 3:]
     w, v = np.linalg.eigh(h)

@@ -35,12 +35,17 @@ def loop_candidates(tracks: list[np.ndarray], spans_s: list[tuple[float, float]]
     from scipy.spatial import cKDTree
 
     trees = [cKDTree(t) if len(t) else None for t in tracks]
+    # tracks whose bounding boxes lie further apart than the radius cannot pass within it (skips
+    # the query for most of a long survey's pairs, which otherwise grow with the square of its length)
+    lo = np.array([np.min(t, axis=0) if len(t) else np.full(3, np.inf) for t in tracks]).reshape(-1, 3)
+    hi = np.array([np.max(t, axis=0) if len(t) else np.full(3, -np.inf) for t in tracks]).reshape(-1, 3)
     cands = []
     for i in range(len(tracks)):
         if trees[i] is None:
             continue
+        near = np.all((lo[i] - cfg.loop_radius_m <= hi) & (lo <= hi[i] + cfg.loop_radius_m), axis=1)
         for j in range(i + 1, len(tracks)):
-            if spans_s[j][0] - spans_s[i][1] < cfg.min_loop_gap_s or not len(tracks[j]):
+            if spans_s[j][0] - spans_s[i][1] < cfg.min_loop_gap_s or not len(tracks[j]) or not near[j]:
                 continue
             d, _ = trees[i].query(tracks[j], distance_upper_bound=cfg.loop_radius_m)
             score = int(np.isfinite(d).sum())

@@ -228,14 +228,19 @@ def consistent_set(loops: Sequence[PairResult], references: Sequence[np.ndarray]
     """Indices of a large set of mutually consistent loops (greedy maximum clique of pairwise agreement)."""
     n = len(loops)
     ok = np.eye(n, dtype=bool)
-    lim = np.sqrt(cfg.consistency_chi2)
+    far = []
     for i in range(n):
         for j in range(i + 1, n):
             near = lc.same_revisit_agree(loops[i], loops[j], references, cfg.revisit_steps, cfg.agree_m,
                                          cfg.agree_deg, cfg.agree_step_m, cfg.agree_step_deg)
             if near is None:
-                near = lc.pair_consistency(loops[i], loops[j], references, odo_cov, (covs[i], covs[j])) <= lim
-            ok[i, j] = ok[j, i] = near
+                far.append((i, j))
+            else:
+                ok[i, j] = ok[j, i] = near
+    if far:  # loops of different revisits: the cycle test, batched
+        ij = np.asarray(far)
+        agree = lc.pair_consistencies(loops, references, odo_cov, covs, ij) <= np.sqrt(cfg.consistency_chi2)
+        ok[ij[:, 0], ij[:, 1]] = ok[ij[:, 1], ij[:, 0]] = agree
     degree = ok.sum(1)
     members: list[int] = []
     for k in sorted(range(n), key=lambda k: (-degree[k], -loops[k].fitness)):
