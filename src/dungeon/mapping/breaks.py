@@ -224,7 +224,7 @@ def check_with_depth(breaks: list[Break], cache: Any, cfg: BreakConfig) -> list[
     """Each break with the depth's verdict (frames from the frame cache around it)."""
     if not cfg.depth_check or not breaks:
         return breaks
-    depth = np.load(cache.depth_path, mmap_mode="r")
+    depth = cache.depth()
     idx = np.asarray(cache.indices)
     out = []
     for br in breaks:
@@ -266,6 +266,7 @@ def check_with_depth(breaks: list[Break], cache: Any, cfg: BreakConfig) -> list[
             else:
                 verdict = "rejected by depth"
         out.append(Break(br.kind, br.start, br.end, br.t_ns, br.size_m, br.size_deg, br.correction, info, verdict))
+    depth.close()
     return out
 
 

@@ -54,10 +54,11 @@ class Bridge:
 def _cloud(cache: Any, poses: np.ndarray, rows: np.ndarray, voxel: float, origin: np.ndarray):
     import open3d as o3d
 
-    depth = np.load(cache.depth_path, mmap_mode="r")
     acc = VoxelAccumulator(voxel)
-    for r in rows:
-        acc.add(backproject(np.asarray(depth[r], np.float32), cache.intrinsics[r], poses[r], pixel_step=4) - origin)
+    with cache.depth() as depth:
+        for r in rows:
+            acc.add(backproject(np.asarray(depth[r], np.float32), cache.intrinsics[r], poses[r], pixel_step=4)
+                    - origin)
     pts = acc.points()
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))

@@ -11,6 +11,7 @@ camera position. Each fragment is saved as a point cloud with normals plus its c
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -50,6 +51,55 @@ class FragmentConfig(Config):
             raise ConfigError(f"need step ({self.step_s}) <= window ({self.window_s}) seconds", field="window")
 
 
+class DepthFile:
+    """A cache's ``depth.npy`` (M, H, W) float16, read and written one row at a time with plain file I/O.
+
+    No memory map: the rows pass through the page cache without staying in this process's
+    resident memory (a mapped 30-minute cache added its whole size to the peak RSS).
+    """
+
+    def __init__(self, path: Path, writable: bool = False) -> None:
+        self._fh = open(path, "r+b" if writable else "rb")
+        fmt = np.lib.format
+        major, _ = fmt.read_magic(self._fh)
+        shape, _, dtype = (fmt.read_array_header_1_0 if major == 1 else fmt.read_array_header_2_0)(self._fh)
+        self.shape, self.dtype, self._offset = tuple(shape), np.dtype(dtype), self._fh.tell()
+        self._row = int(np.prod(self.shape[1:], dtype=np.int64)) * self.dtype.itemsize
+
+    @classmethod
+    def create(cls, path: Path, shape: tuple[int, int, int]) -> "DepthFile":
+        """A new zero-filled file of ``shape`` (sparse on disk), open for writing."""
+        np.lib.format.open_memmap(path, mode="w+", dtype=np.float16, shape=shape).flush()
+        return cls(path, writable=True)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def _at(self, r: int) -> int:
+        r = int(r)
+        if not -len(self) <= r < len(self):
+            raise IndexError(f"depth row {r} of {len(self)}")
+        return self._offset + (r % len(self)) * self._row
+
+    def __getitem__(self, r: int) -> np.ndarray:
+        buf = os.pread(self._fh.fileno(), self._row, self._at(r))
+        return np.frombuffer(buf, self.dtype).reshape(self.shape[1:])
+
+    def write(self, r: int, frame: np.ndarray) -> None:
+        """Store one row."""
+        os.pwrite(self._fh.fileno(), np.ascontiguousarray(frame, self.dtype).tobytes(), self._at(r))
+
+    def close(self) -> None:
+        """Close the file."""
+        self._fh.close()
+
+    def __enter__(self) -> "DepthFile":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
 @dataclass(frozen=True)
 class FrameCache:
     """The selected frames on disk: ``depth.npy`` (M, H, W) float16 plus poses and times."""
@@ -64,6 +114,10 @@ class FrameCache:
     def depth_path(self) -> Path:
         """The memory-mapped depth frames."""
         return self.folder / "depth.npy"
+
+    def depth(self) -> DepthFile:
+        """The depth frames, row by row (use as a context manager)."""
+        return DepthFile(self.depth_path)
 
     def save(self) -> None:
         """Write the index arrays beside the depth frames."""
@@ -154,7 +208,7 @@ def cache_frames(source: Any, folder: Path, cfg: FragmentConfig,
     lattice = set(range(0, len(times), stride))
     sel = np.asarray([i for i in sel if i in lattice] or [0], dtype=np.int64)
     h, w = source.depth_shape
-    mm = np.lib.format.open_memmap(folder / "depth.npy", mode="w+", dtype=np.float16, shape=(len(sel), h, w))
+    mm = DepthFile.create(folder / "depth.npy", (len(sel), h, w))
     want = {int(i): r for r, i in enumerate(sel)}
     got = np.zeros(len(sel), bool)
     valid = np.zeros(len(sel))
@@ -169,24 +223,19 @@ def cache_frames(source: Any, folder: Path, cfg: FragmentConfig,
         if jump and prev is not None:
             d[np.abs(depth - prev) > jump] = 0.0
         prev = depth if jump else None
-        mm[r] = d.astype(np.float16)
+        mm.write(r, d.astype(np.float16))
         got[r] = True
         valid[r] = float((d > 0).mean())
         if progress is not None:
             progress(r + 1, len(sel))
-    mm.flush()
-    del mm
+    mm.close()
     keep = got & (valid >= cfg.min_valid_fraction)
     rows = np.flatnonzero(keep)
     if len(rows) < len(sel):
-        # compact: rewrite only the usable rows (rare; frames missing or nearly empty)
-        src = np.load(folder / "depth.npy", mmap_mode="r")
-        tmp = np.lib.format.open_memmap(folder / "depth.tmp.npy", mode="w+", dtype=np.float16,
-                                        shape=(len(rows), h, w))
-        for k, r in enumerate(rows):
-            tmp[k] = src[r]
-        tmp.flush()
-        del tmp, src
+        # compact: rewrite only the usable rows (frames missing or nearly empty)
+        with DepthFile(folder / "depth.npy") as src, DepthFile.create(folder / "depth.tmp.npy", (len(rows), h, w)) as tmp:
+            for k, r in enumerate(rows):
+                tmp.write(k, src[r])
         (folder / "depth.tmp.npy").replace(folder / "depth.npy")
     sel = sel[rows]
     if len(sel) == 0:
@@ -262,7 +311,7 @@ def build_fragment(cache_folder: str, window: Window, out_folder: str, cfg: Frag
     import open3d.core as o3c
 
     cache = FrameCache.load(Path(cache_folder))
-    depth = np.load(cache.depth_path, mmap_mode="r")
+    depth = cache.depth()
     poses = cache.poses[window.lo:window.hi]
     ref = reference_pose(poses)
     ref_inv = invert(ref)
@@ -278,6 +327,7 @@ def build_fragment(cache_folder: str, window: Window, out_folder: str, cfg: Frag
         ext = o3c.Tensor(invert(ref_inv @ arkit_to_open3d(cache.poses[r])), o3c.float64)
         blocks = vbg.compute_unique_block_coordinates(img, k, ext, 1.0, cfg.max_depth_m, cfg.trunc_voxels)
         vbg.integrate(blocks, img, k, ext, 1.0, cfg.max_depth_m, cfg.trunc_voxels)
+    depth.close()
     pcd = vbg.extract_point_cloud(weight_threshold=cfg.weight_threshold).to_legacy()
     pcd = pcd.voxel_down_sample(cfg.cloud_voxel_m)
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4 * cfg.cloud_voxel_m, max_nn=30))

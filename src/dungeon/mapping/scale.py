@@ -30,6 +30,8 @@ class ScaleConfig(Config):
     estimate: bool = setting(True, help="measure the odometry's scale with the depth and correct the poses")
     pair_dt_s: float = setting(1.5, help="time between the two frames of a pair (s)", gt=0)
     pair_every: int = setting(3, help="a pair starts at every this many cached frames", ge=1)
+    max_pairs: int = setting(800, help="at most this many pairs, spread evenly over the walk (bounds the memory of "
+                             "a long survey: ~0.4 MB a pair)", ge=1)
     min_move_m: float = setting(0.5, help="pairs that moved less than this tell little (m)", gt=0)
     pixel_step: int = setting(3, help="use every this many depth pixels", ge=1)
     max_range_m: float = setting(3.5, help="depth beyond this is too noisy for the scale (m)", gt=0)
@@ -141,11 +143,10 @@ def estimate_scale(cache: Any, trusted: np.ndarray, segment_of: np.ndarray, cfg:
     """
     if not cfg.estimate:
         return ScaleEstimate(reason="off")
-    depth = np.load(cache.depth_path, mmap_mode="r")
     t = np.asarray(cache.times_ns, np.int64)
     poses = np.asarray(cache.poses, float)
     span = int(cfg.pair_dt_s * 1e9)
-    pairs: list[_Pair] = []
+    starts: list[tuple[int, int, np.ndarray]] = []
     for a in range(0, len(t), cfg.pair_every):
         b = int(np.searchsorted(t, t[a] + span))
         if b >= len(t) or not (trusted[a] and trusted[b]) or segment_of[a] != segment_of[b]:
@@ -153,12 +154,18 @@ def estimate_scale(cache: Any, trusted: np.ndarray, segment_of: np.ndarray, cfg:
         rel = invert(arkit_to_open3d(poses[b])) @ arkit_to_open3d(poses[a])  # b_from_a, reported
         if np.linalg.norm(rel[:3, 3]) < cfg.min_move_m:
             continue
-        fa = frame_grid(depth[a], cache.intrinsics[a], cfg.pixel_step, cfg.max_range_m)
-        pts = fa.points[fa.valid]
-        if len(pts) < 200:
-            continue
-        fb = frame_grid(depth[b], cache.intrinsics[b], cfg.pixel_step, cfg.max_range_m)
-        pairs.append(_Pair(t[a] / 1e9, pts @ rel[:3, :3].T, rel[:3, 3].copy(), fb))
+        starts.append((a, b, rel))
+    if len(starts) > cfg.max_pairs:  # evenly over the walk
+        starts = [starts[k] for k in np.unique(np.linspace(0, len(starts) - 1, cfg.max_pairs).round().astype(int))]
+    pairs: list[_Pair] = []
+    with cache.depth() as depth:
+        for a, b, rel in starts:
+            fa = frame_grid(depth[a], cache.intrinsics[a], cfg.pixel_step, cfg.max_range_m)
+            pts = fa.points[fa.valid]
+            if len(pts) < 200:
+                continue
+            fb = frame_grid(depth[b], cache.intrinsics[b], cfg.pixel_step, cfg.max_range_m)
+            pairs.append(_Pair(t[a] / 1e9, pts @ rel[:3, :3].T, rel[:3, 3].copy(), fb))
     if len(pairs) < cfg.min_pairs:
         return ScaleEstimate(pairs=len(pairs), reason=f"only {len(pairs)} depth pairs")
     lam = 1.0  # true displacement = lam * reported displacement, i.e. scale = 1 / lam

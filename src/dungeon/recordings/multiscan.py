@@ -30,6 +30,11 @@ DEFAULT_COLOR_SHAPE = (1440, 1920)
 RIGID_TOL = 2e-3
 CHUNK = 1 << 20
 
+try:  # ISA-L's inflate gives the same bytes about twice as fast as zlib's (isal is a dependency)
+    from isal import isal_zlib as _inflate
+except ImportError:  # pragma: no cover - plain zlib decodes the same streams
+    _inflate = zlib
+
 
 def parse_recording_id(rec_id: str) -> tuple[float, str] | None:
     """(UTC start seconds, device UUID) from an id like 20231206T222514-0500_<uuid>, else None."""
@@ -148,7 +153,7 @@ class MultiScanRecording:
 
     def _stream(self, path: Path, frame_bytes: int, what: str) -> Iterator[bytes]:
         """Frames of one raw DEFLATE stream, decoded incrementally; raises on a partial frame."""
-        d = zlib.decompressobj(-zlib.MAX_WBITS)
+        d = _inflate.decompressobj(-zlib.MAX_WBITS)
         buf = bytearray()
         n = 0
         with open(path, "rb") as fh:
@@ -158,7 +163,7 @@ class MultiScanRecording:
                     break
                 try:
                     buf += d.decompress(chunk)
-                except zlib.error as exc:
+                except (zlib.error, _inflate.error) as exc:
                     raise InputError(f"{what} stream is not raw DEFLATE data ({exc})", path=path) from None
                 while len(buf) >= frame_bytes:
                     yield bytes(buf[:frame_bytes])
