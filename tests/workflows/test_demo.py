@@ -95,6 +95,10 @@ def test_demo_maps_and_aligns(tmp_path: Path):
     a = res.alignment[1]
     assert a.rotation_error_deg < 3.0 and a.translation_error_m < 1.0, a
     assert a.fingerprint_error_m < 3.0
+    # the clock offset the ingest used, and how far off the simulator's clocks it was (N(0, 1 s) apart;
+    # validated on 12 later 2-minute walks: |error| <= 2.3 s, up to 5.7 s before the revisit check)
+    assert a.clock_method in ("estimated", "assumed") and abs(a.clock_error_s) < 3.0, a
+    assert res.to_dict()["alignment"][1]["clock_error_s"] == pytest.approx(a.clock_error_s)
     t1 = {name: score.stats for name, score in res.table1[1].items()}
     assert res.reference[1] == REF_ALIGNED
     for name in ("paper 1-NN", "default", "paper 1-NN vs true pos.", "default vs true pos."):

@@ -86,11 +86,13 @@ def print_result(res: "DemoResult", console: Console) -> None:
     if res.alignment:
         t = Table(title="alignment of later days into the site frame (against truth/transform.json)")
         for c in ("day", "rotation err (deg)", "translation err (m)", "fitness", "RMSE (m)", "decided by",
-                  "fingerprints vs truth (m, median)"):
+                  "clock offset (s, err)", "fingerprints vs truth (m, median)"):
             t.add_column(c, justify="right")
         for day, a in res.alignment.items():
+            clock = "-" if a.clock_offset_s is None else (
+                f"{a.clock_offset_s:+.2f} {a.clock_method} ({_f(a.clock_error_s)})")
             t.add_row(str(day), _f(a.rotation_error_deg), _f(a.translation_error_m), _f(a.fitness, 3),
-                      _f(a.rmse_m, 3), a.decided_by, _f(a.fingerprint_error_m))
+                      _f(a.rmse_m, 3), a.decided_by, clock, _f(a.fingerprint_error_m))
         console.print(t)
     for day, cfgs in res.table1.items():
         t = Table(title=f"Table 1, day {day}: 3-D error against the day-0 survey (m)",

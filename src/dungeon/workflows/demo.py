@@ -37,7 +37,9 @@ from dungeon.simulate.scenario import Scenario, simulate_scenario
 from dungeon.workflows.demo_results import (
     DayAlignment, DayMapping, DayTracking, DemoResult, Score, core_failures,
 )
-from dungeon.workflows.demo_truth import ate_m, phone_minus_true_s, true_own_to_site, true_scan_positions
+from dungeon.workflows.demo_truth import (
+    ate_m, clock_error_s, phone_minus_true_s, true_own_to_site, true_scan_positions,
+)
 from dungeon.workflows.progress import SILENT, Counter, Reporter, StageBars, StageRun, run_stage
 
 SITE = "demo"
@@ -241,7 +243,11 @@ def stage_localize(state: DemoState, day: int) -> dict[str, Score]:
             state.reference[day] = REF_TRUTH
         if day in state.aligned and survey["frame"] == "site":  # a refused day stays in its own frame
             err = float(np.nanmedian(np.linalg.norm(q.positions - truth, axis=1)))
-            state.aligned[day] = replace(state.aligned[day], fingerprint_error_m=err)
+            offset = float(survey["clock_offset_s"] or 0.0)
+            state.aligned[day] = replace(
+                state.aligned[day], fingerprint_error_m=err, clock_offset_s=offset,
+                clock_method=str(((survey.get("meta") or {}).get("clock") or {}).get("method", "")),
+                clock_error_s=clock_error_s(sc, day, offset, TZ))
         times = q.times
     else:
         cap = get_reader("wifi-csv").read(sc.day(day).wifi_csv, tz=TZ)

@@ -56,10 +56,16 @@ class DayAlignment:
     fingerprint_error_m: float | None = None
     #: why the alignment was refused (``decided_by`` 'refused'; the errors are the refused placement's)
     refused: str | None = None
+    #: the phone-to-iPad clock offset the ingest used (s), how it got it ('estimated' / 'assumed' / 'given')
+    clock_offset_s: float | None = None
+    clock_method: str | None = None
+    #: that offset minus the true one (s; the simulator's clocks and the reader's boot-time bias)
+    clock_error_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON record (fingerprint error only when measured, the refusal only when refused)."""
-        return {k: v for k, v in asdict(self).items() if v is not None or k not in ("fingerprint_error_m", "refused")}
+        """The JSON record (fingerprint error and clock only when measured, the refusal only when refused)."""
+        optional = ("fingerprint_error_m", "refused", "clock_offset_s", "clock_method", "clock_error_s")
+        return {k: v for k, v in asdict(self).items() if v is not None or k not in optional}
 
 
 @dataclass

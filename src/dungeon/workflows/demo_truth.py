@@ -45,6 +45,20 @@ def phone_minus_true_s(scenario: Scenario, day: int) -> float:
     return float(json.loads((scenario.day(day).truth / "clock.json").read_text())["phone_clock_minus_true_s"])
 
 
+def clock_error_s(scenario: Scenario, day: int, offset_s: float, tz: str) -> float:
+    """An ingest's phone-to-camera offset minus the true one (s) for day ``day``.
+
+    The true offset is the iPad's clock minus the phone's (``clock.json``) less the WiFi reader's
+    bias on the phone's boot time (its estimate minus the true boot), which the offset absorbs.
+    """
+    from dungeon.recordings.base import get_reader
+
+    dd = scenario.day(day)
+    clock = json.loads((dd.truth / "clock.json").read_text())
+    boot_bias = get_reader("wifi-csv").read(dd.wifi_csv, tz=tz).boot_offset_s - clock["phone_boot_epoch_s"]
+    return float(offset_s - (clock["ipad_clock_minus_true_s"] - clock["phone_clock_minus_true_s"] - boot_bias))
+
+
 def building_to_site(scenario: Scenario, pos_building: np.ndarray) -> np.ndarray:
     """Building-frame positions in the site frame."""
     T0 = arkit_to_building(scenario, 0)
