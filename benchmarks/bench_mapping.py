@@ -3,9 +3,12 @@
     .venv/bin/python benchmarks/bench_mapping.py --minutes 30 --workers 2
     .venv/bin/python benchmarks/bench_mapping.py --minutes 10 --width 40 --depth 30 --corridors 2 --fps 4 --seed 3
 
-Prints the simulation time (not part of mapping), each mapping stage's time, peak resident memory
-of the main process and of the worker processes, the trajectory error before and after, and the
-ratio of mapping time to walk time (goal: below 1). With ``--minutes`` shorter than 30 it also
+Prints the simulation time (not part of mapping), each mapping stage's time, the CPU time of the
+mapping (user + sys of this process and its workers: the figure to compare on a shared machine),
+peak resident memory of the main process, of the largest worker and of all of them together
+(sampled every 0.2 s; the kernel's maxrss of a spawned worker starts at its parent's size, so it
+is not used), the trajectory error before and after, and the ratio of mapping time to walk time
+(goal: below 1). With ``--minutes`` shorter than 30 it also
 prints a linear extrapolation to 30 minutes (fragments and loop pairs both grow linearly, since
 loop candidates are capped per fragment), labelled as such.
 """
@@ -30,6 +33,44 @@ def _ate(est: np.ndarray, truth: np.ndarray) -> float:
     d = np.sign(np.linalg.det(vt.T @ u.T))
     r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
     return float(np.sqrt(((a @ r.T - b) ** 2).sum(1).mean()))
+
+
+class _Memory:
+    """Peak RSS (MB) of this process, of its largest child and of the whole tree, sampled in a thread."""
+
+    def __init__(self, every_s: float = 0.2) -> None:
+        import threading
+
+        self.main = self.child = self.total = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(every_s,), daemon=True)
+
+    def _run(self, every_s: float) -> None:
+        import psutil
+
+        me = psutil.Process()
+        while not self._stop.is_set():
+            try:
+                main = me.memory_info().rss / 1e6
+                kids = [c.memory_info().rss / 1e6 for c in me.children(recursive=True)]
+            except psutil.Error:
+                kids, main = [], self.main
+            self.main, self.child = max(self.main, main), max([self.child, *kids])
+            self.total = max(self.total, main + sum(kids))
+            time.sleep(every_s)
+
+    def __enter__(self) -> "_Memory":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def _cpu_s() -> float:
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main() -> int:
@@ -70,11 +111,11 @@ def main() -> int:
         depth_mb = sum(p.stat().st_size for p in rec.iterdir()) / 1e6
         rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         cfg = MapConfig().replace(workers=args.workers)
-        t = time.perf_counter()
-        res = map_recording(rec, root / "map", cfg)
-        map_s = time.perf_counter() - t
+        t, cpu0 = time.perf_counter(), _cpu_s()
+        with _Memory() as mem:
+            res = map_recording(rec, root / "map", cfg)
+        map_s, map_cpu = time.perf_counter() - t, _cpu_s() - cpu0
         rss_main = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        rss_child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
         truth = np.array([json.loads(x)["location"] for x in (day / "truth" / "trajectory.jsonl").read_text().splitlines()])
         before, after = _ate(res.raw.positions, truth), _ate(res.trajectory.positions, truth)
     finally:
@@ -86,7 +127,7 @@ def main() -> int:
           f"{res.stats.frames} camera frames at {args.fps:g} fps, recording {depth_mb:.0f} MB "
           f"(simulation took {sim_s:.0f} s, not counted)")
     print(f"mapping on {args.workers} workers: {map_s:.1f} s = {map_s / walk_s:.2f} x the walk "
-          f"(goal < 1.00)")
+          f"(goal < 1.00); CPU time {map_cpu:.0f} s (user + sys, main process and workers)")
     print("where the time goes:")
     for k, v in res.timings.items():
         if k != "total_s":
@@ -100,7 +141,8 @@ def main() -> int:
           f"cloud {s.cloud_points} points")
     if s.kept_reported:
         print("the reported poses already satisfy the kept loops within their noise: trajectory left as reported")
-    print(f"peak RSS: main {rss_main:.0f} MB (before mapping {rss0:.0f} MB), largest worker {rss_child:.0f} MB")
+    print(f"peak RSS: main {rss_main:.0f} MB (before mapping {rss0:.0f} MB; sampled {mem.main:.0f} MB), "
+          f"largest worker {mem.child:.0f} MB, main + workers {mem.total:.0f} MB (sampled every 0.2 s)")
     print(f"trajectory error (RMSE after rigid alignment): raw {before:.3f} m -> corrected {after:.3f} m "
           f"(ratio {after / before:.2f})")
     if args.minutes < 30:
