@@ -135,11 +135,12 @@ def realism_tables(res: "RealismResult") -> list[Table]:
             continue
         h.add_row(f"{bins[i]}..{bins[i + 1]}", f"{sim.rssi_hist[i]:.3f}", f"{real.rssi_hist[i]:.3f}" if real else "-")
     d = Table(title="1-NN 3-D error of later test walks vs the day-0 survey (m)")
-    for c in ("day", "sim median", "paper median", "sim mean", "paper mean", "sim p75"):
+    for c in ("day", "sim median", "paper median", "sim mean", "paper mean", "sim p75", "rows in surveyed area"):
         d.add_column(c, justify="right")
     for day, s in res.per_day.items():
         d.add_row(str(day), f"{s['median']:.2f}", f"{res.paper_median_m.get(int(day), float('nan')):.2f}",
-                  f"{s['mean']:.2f}", f"{res.paper_mean_m.get(int(day), float('nan')):.2f}", f"{s['p75']:.2f}")
+                  f"{s['mean']:.2f}", f"{res.paper_mean_m.get(int(day), float('nan')):.2f}", f"{s['p75']:.2f}",
+                  f"{s.get('surveyed_share', float('nan')):.0%}")
     notes = Table(title="where the simulation differs", show_header=False)
     notes.add_column("")
     for n in DIFFERENCES:

@@ -3,7 +3,8 @@
 Computed: access points heard per scan (one SSID, as the original kept), the RSSI histogram,
 the share of consecutive one-second rows that repeat the previous cached scan, the 1-NN error of
 the day-0 survey against itself with a 30 s hold-out window (the README's Equad-01 protocol), and
-the 1-NN error of later days' test walks against the day-0 survey (paper Table 1).
+the 1-NN error of later days' test walks (corridors only) against the day-0 survey (paper Table 1), on
+their rows within :data:`SURVEYED_M` of the survey.
 No depth is rendered: the radio and walk are the same as :func:`simulate_scenario` writes.
 The comparison with the real Equad-01 table is :mod:`dungeon.workflows.realism`.
 """
@@ -152,8 +153,9 @@ def sim_stats(
         rep_b = w.walk.reported_c2w[:, :3, 3] @ T[:3, :3].T + T[:3, 3]
         tt = np.clip(rows.pose_t, w.frame_times[0], w.frame_times[-1])
         db_pos = np.stack([np.interp(tt, w.frame_times, rep_b[:, k]) for k in range(3)], 1)
+    twp = wp.replace(room_visits=0.0)  # test walks keep to the corridors
     for d in days:
-        wd = wifi_walk(b, rm, seed, int(d), test_minutes, wp, day_start(t0, seed, int(d)))
+        wd = wifi_walk(b, rm, seed, int(d), test_minutes, twp, day_start(t0, seed, int(d)))
         col = {bs: j for j, bs in enumerate(wd.radio.bssids)}
         qcols = np.array([bs in set(db_bssids) for bs in wd.radio.bssids])
         qr = table_rows(wd, qcols, seed, int(d))
@@ -163,13 +165,26 @@ def sim_stats(
             if bs in col:
                 q[:, j] = qr.rssi[:, names.index(bs)]
         heard = ~np.all(np.isnan(q), 1)
-        nn = one_nn(db, q[heard])
-        e = np.linalg.norm(db_pos[nn] - qr.pos[heard], axis=1)
-        st.per_day[int(d)] = error_stats(e)
+        gap = np.linalg.norm(qr.pos[:, None, :2] - rows.pos[None, :, :2], axis=-1).min(1)
+        scored = heard & (gap <= SURVEYED_M)
+        nn = one_nn(db, q[scored])
+        e = np.linalg.norm(db_pos[nn] - qr.pos[scored], axis=1)
+        st.per_day[int(d)] = {**error_stats(e), "surveyed_share": float(scored.sum() / max(1, heard.sum()))}
     return st
 
 
+#: A later walk's rows farther than this from every survey row are outside the surveyed area and not
+#: scored in the per-day errors (their share is reported): the paper's test walks stayed inside the
+#: surveyed floor, while the simulated survey, walked like the real one, covers only part of the grid.
+SURVEYED_M = 3.0
 #: An Equad-01-like floor for the comparison (the real one spans about 100 m x 80 m).
 EQUAD_LIKE = {"width": 100.0, "depth": 80.0, "corridors_x": 3, "corridors_y": 4}
-#: ... walked like the real survey: 925 m in 1956 s of equad01_dataset.csv rows, 0.47 m/s
-EQUAD_WALK = {"speed": 0.47}
+#: ... walked like the real survey: 925 m in 1956 s of equad01_dataset.csv rows, 0.47 m/s, going into
+#: rooms and out again as a LiDAR survey does (the real trajectory is one tour of the floor with short
+#: detours; for 94 % of its rows the nearest row outside the +-30 s window is only 30-120 s away, a
+#: median 2.2 m, and only 29 % have one within 1 m). A corridor-only walk at that pace passes each
+#: corridor about twice (90 % of rows with a row outside the window within 0.5 m), a far easier
+#: hold-out than the real one. ``room_visits`` 0.4 sits between the two fits on the calibration seeds
+#: 1, 2, 11, 12, 21, 22 (0.3: that median distance 2.1 m, 40 % within 1 m, 30 s displacement 7.8 m; 0.5:
+#: 2.7 m, 31 %, 6.3 m; real 2.2 m, 29 %, 6.3 m); chosen on the walk's geometry, not on the 1-NN error.
+EQUAD_WALK = {"speed": 0.47, "room_visits": 0.4}

@@ -1,5 +1,8 @@
 """A surveyor walking the corridors: route with loops and revisits, true camera poses, what ARKit records.
 
+With ``room_visits`` the surveyor also walks into a share of the rooms it passes and back out (a LiDAR
+survey scanning the rooms, as the real Equad-01 survey's detours; used by the realism check).
+
 The true walk is kept in the building frame (z up). Each recording gets its own ARKit frame
 (y up, origin at the first camera position, -z along the first horizontal view direction, as
 ARKit's gravity-aligned world); the recorded poses (drift, relocalization jumps, limited
@@ -23,6 +26,8 @@ class WalkParams(Config):
     """How the surveyor walks and holds the iPad, and how ARKit tracks it."""
 
     speed: float = setting(1.2, help="walking speed (m/s)", gt=0, le=3.0)
+    room_visits: float = setting(0.0, help="share of the doors passed whose room the surveyor walks into and out of "
+                                 "(a scanning survey; 0: corridors only)", ge=0, le=1)
     fps: float = setting(10.0, help="camera records a second written by the simulator (real app: 60)", gt=0, le=60)
     camera_height: float = setting(1.35, help="camera above the floor (m)", gt=0)
     pitch_deg: float = setting(-12.0, help="camera pitch (deg, negative = down)", ge=-90, le=90)
@@ -91,6 +96,34 @@ def plan_route(building: Building, length_m: float, rng: np.random.Generator, st
         prev, cur = cur, nxt
         route.append(cur)
     return nodes[route]
+
+
+def with_room_visits(building: Building, wp: np.ndarray, share: float, rng: np.random.Generator) -> np.ndarray:
+    """Corridor waypoints with detours into a ``share`` of the rooms whose door is passed (in, to the room's
+    centre, and back out to the corridor's centre line)."""
+    hw = building.params.corridor_width / 2
+    spurs = []  # (corridor point, just inside the door, room centre)
+    for x0, y0, x1, y1 in building.doors:
+        c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+        n = np.array([1.0, 0.0]) if (x1 - x0) < (y1 - y0) else np.array([0.0, 1.0])
+        sides = building.space_at(np.array([c + 0.8 * n, c - 0.8 * n]))
+        if sides.min() != 0 or sides.max() <= 0 or int(sides.max()) not in building.rooms:
+            continue
+        into = n if sides[0] > 0 else -n
+        spurs.append((c - into * hw, c + into * 0.8, np.array(building.rooms[int(sides.max())])))
+    out = [wp[0]]
+    for a, b in zip(wp[:-1], wp[1:]):
+        ab = b - a
+        L2 = float(ab @ ab)
+        found = []
+        for cp, inside, centre in spurs:
+            u = float((cp - a) @ ab) / L2 if L2 > 0 else -1.0
+            if 0.05 < u < 0.95 and np.linalg.norm(a + u * ab - cp) < 0.3 and rng.random() < share:
+                found.append((u, cp, inside, centre))
+        for u, cp, inside, centre in sorted(found, key=lambda f: f[0]):
+            out += [cp, inside, centre, inside, cp]
+        out.append(b)
+    return np.array(out)
 
 
 def _resample(wp: np.ndarray, step: float) -> np.ndarray:
@@ -226,6 +259,8 @@ def simulate_walk(
     xs, hs, zs = [], [], []
     if len(floors) == 1:
         wp = plan_route(building, p.speed * duration * 1.05 + 5.0, rng)
+        if p.room_visits > 0:
+            wp = with_room_visits(building, wp, p.room_visits, rng)
         xy, hd = _leg(wp, p, rng, n_total)
         xs, hs, zs = [xy], [hd], [np.full(len(xy), building.floor_z(floors[0]))]
     else:

@@ -25,9 +25,12 @@ EQUAD01_CSV = Path("dungeonassistant") / "equad01_dataset.csv"
 DIFFERENCES = [
     "both tables are built the same way: one row per ~1 s write tick repeating the last completed scan, "
     "its position joined by the second (phone vs iPad clock), the survey walked at Equad-01's measured "
-    "0.47 m/s; but the simulated positions are exact where the real ones carry residual ARKit drift",
-    "at the simulator's default 1.2 m/s the survey passes each corridor several times, which makes "
-    "the hold-out easier (w30_median_at_1.2_m_s)",
+    "0.47 m/s into and out of 40 % of the rooms it passes (the real survey is one tour with short detours); "
+    "but the simulated positions are exact where the real ones carry residual ARKit drift",
+    "at the simulator's default 1.2 m/s along the corridors only, the survey passes each corridor several "
+    "times, which makes the hold-out easier (w30_median_at_1.2_m_s)",
+    "the simulated survey covers only part of the corridor grid: later test walks (corridors only) are "
+    "scored on their rows within 3 m of it (share per day reported)",
     "real multipath, AP load balancing and band steering are not modelled; APs are spread along "
     "corridors and in a share of the rooms",
     "the day-to-day change is a tuned model (tx drift, power steps, APs removed/moved, a growing "
