@@ -108,7 +108,7 @@ def test_wifi_seed_recovers_the_placement_and_storey_despite_outliers():
 def test_a_clear_wifi_tie_break_is_not_held_to_the_absolute_residual_limit():
     """Ageing inflates every placement's residual: the right one 7 m off, the wrong one over twice that."""
     later, site = _fingerprints(aged_share=0.5)
-    p = al.AlignParams(max_wifi_residual_m=5.0)
+    p = al.AlignParams(max_wifi_residual_m=5.0, wifi_clear_margin=0.5)  # here 7.1 m vs 16.7 m: a ratio of 0.43
     wifi = pl.WifiEvidence.of(later, site, p)
 
     def tie():  # the geometry cannot tell them apart

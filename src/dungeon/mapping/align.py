@@ -82,8 +82,9 @@ class AlignParams(Config):
                                  "of the runner-up's", gt=0, le=1)
     max_wifi_residual_m: float = setting(10.0, help="a tie broken by WiFi is refused when even the winner lands this "
                                          "far from the database (m) ...", gt=0)
-    wifi_clear_margin: float = setting(0.5, help="... unless its residual is below this share of the runner-up's "
-                                       "(ageing inflates every placement's residual alike)", gt=0, le=1)
+    wifi_clear_margin: float = setting(0.4, help="... unless its residual is below this share of the runner-up's "
+                                       "(ageing inflates every placement's residual alike; validated: right winners "
+                                       "0.10-0.34, wrong ones >= 0.55)", gt=0, le=1)
     min_common_aps: int = setting(3, help="WiFi takes part only with this many access points in common", ge=1)
     agree_radius_m: float = setting(3.0, help="stable-AP check: site fingerprints this close to a placed survey one ...",
                                     gt=0)
