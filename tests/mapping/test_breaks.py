@@ -56,6 +56,12 @@ def test_the_depth_measures_the_odometry_scale(recording):
     # jumps and frozen stretches spoil a few pairs; the joint fit still finds the drawn scale
     print(f"\nodometry scale: estimated {est.scale:.4f} +- {est.sigma:.4f}, drawn {truth['drift']['scale']:.4f}")
     assert est.applied and abs(est.scale - truth["drift"]["scale"]) < 0.006
+    # a long survey's fit is bounded to max_pairs pairs spread over the walk, and still finds the scale
+    # (this walk offers ~250 pairs, 84 informative; capped at 120, 61 are)
+    capped = estimate_scale(cache, np.ones(len(cache.indices), bool), np.zeros(len(cache.indices), int),
+                            ScaleConfig(max_pairs=120))
+    assert capped.applied and capped.pairs < est.pairs
+    assert abs(capped.scale - truth["drift"]["scale"]) < 0.006
 
 
 def test_multiscan_depth_jump_filter_zeroes_pixels_that_changed(tmp_path):

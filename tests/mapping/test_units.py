@@ -11,7 +11,7 @@ from dungeon.mapping import registration as rg
 from dungeon.mapping import trajectory as tj
 from dungeon.mapping.loops import LoopConfig, loop_candidates
 from dungeon.mapping.camera import arkit_to_open3d, invert
-from dungeon.mapping.fragments import plan_windows, select_frames
+from dungeon.mapping.fragments import DepthFile, plan_windows, select_frames
 from tests.helpers.mapping_sim import make_pose as _yaw
 
 
@@ -162,3 +162,17 @@ def test_registration_refuses_a_correction_that_tilts_gravity():
     tilt[1:3, 1:3] = [[c, -s], [s, c]]  # 8 deg about x: the source's gravity is off
     bad = rg.register_clouds(_room_cloud(tilt), tgt, 1, 0, np.eye(4), None, cfg)
     assert not bad.verified and "tilts gravity" in bad.reason, bad.reason
+
+
+def test_depth_file_rows_are_a_plain_npy(tmp_path):
+    frames = np.random.default_rng(0).random((5, 4, 6)).astype(np.float16)
+    with DepthFile.create(tmp_path / "depth.npy", frames.shape) as out:
+        for r in (4, 0, 2):
+            out.write(r, frames[r])
+    stored = np.load(tmp_path / "depth.npy")
+    assert stored.dtype == np.float16 and np.array_equal(stored[[0, 2, 4]], frames[[0, 2, 4]])
+    assert not stored[[1, 3]].any()  # rows never written stay zero
+    with DepthFile(tmp_path / "depth.npy") as depth:
+        assert len(depth) == 5 and np.array_equal(depth[2], frames[2]) and np.array_equal(depth[-1], frames[4])
+        with pytest.raises(IndexError):
+            depth[5]
