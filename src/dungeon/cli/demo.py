@@ -29,6 +29,7 @@ def register(app: typer.Typer) -> None:
         out_dir: Optional[Path] = typer.Option(None, "--out", help="Work folder (default: a fresh temporary folder)."),
         settings: dict = Settings(DemoConfig, {
             "seed": "--seed", "days": "--days", "minutes": "--minutes", "test_minutes": "--test-minutes", "fps": "--fps",
+            "later_walks": "--later-walks",
             "lidar": "--lidar/--no-lidar", "cloud": "--cloud", "min_fitness": "--min-fitness",
             "map_voxel_m": "--map-voxel"}),
         mapping: dict = Settings(MapConfig, {

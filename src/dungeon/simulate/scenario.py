@@ -36,7 +36,7 @@ from dungeon.config import Config, setting
 from dungeon.errors import ConfigError, NotFoundError
 from dungeon.simulate.building import Building, BuildingParams, make_building
 from dungeon.simulate.radio import RadioMap, RadioParams, make_radio_map, radio_params_json
-from dungeon.simulate.walker import Walk, WalkParams, simulate_walk
+from dungeon.simulate.walker import Walk, WalkParams, simulate_walk, surveyed_edges
 from dungeon.simulate.writers import recording_id, scan_times, write_multiscan, write_wifi_csv
 
 DEFAULT_START = "2023-12-06 22:25:14"
@@ -53,6 +53,7 @@ class DayOutput:
     truth: Path
     frames: int
     scans: int
+    path_xy: np.ndarray | None = None  # (N, 2) the true walk, building frame
 
 
 @dataclass
@@ -103,10 +104,14 @@ class WifiWalk:
 def wifi_walk(
     building: Building, radio0: RadioMap, seed: int, day: int, minutes: float, walk_params: WalkParams,
     start_epoch: float, device_offset_db: float = 0.0, rng: np.random.Generator | None = None,
+    allowed: frozenset[tuple[int, int]] | None = None,
 ) -> WifiWalk:
-    """Simulate one day's walk, clocks and WiFi scans without writing anything."""
+    """Simulate one day's walk, clocks and WiFi scans without writing anything.
+
+    ``allowed``: corridor edges the route keeps to where it can (:func:`walker.plan_route`)."""
     rng = rng if rng is not None else np.random.default_rng([seed, day, 1])
-    walk: Walk = simulate_walk(building, minutes, np.random.default_rng([seed, day, 2]), walk_params)
+    walk: Walk = simulate_walk(building, minutes, np.random.default_rng([seed, day, 2]), walk_params,
+                               allowed=allowed)
     T = start_epoch + walk.t
     # clocks: the iPad's and the phone's wall clocks are off the true time by known amounts
     ipad_off = float(rng.normal(0.0, 0.3))
@@ -155,6 +160,7 @@ def simulate_day(
     full_width: bool = True,
     device_offset_db: float = 0.0,
     progress: Callable[[int], None] | None = None,
+    allowed: frozenset[tuple[int, int]] | None = None,
 ) -> DayOutput:
     """Simulate and write one day's walk (WiFi CSV, MultiScan folder, truth/)."""
     rng = np.random.default_rng([seed, day, 1])
@@ -164,7 +170,7 @@ def simulate_day(
     folder.mkdir(parents=True)
     truth = folder / "truth"
     truth.mkdir()
-    w = wifi_walk(building, radio0, seed, day, minutes, walk_params, start_epoch, device_offset_db, rng)
+    w = wifi_walk(building, radio0, seed, day, minutes, walk_params, start_epoch, device_offset_db, rng, allowed)
     walk, T, st, spos, radio, rssi = w.walk, w.frame_times, w.scan_times, w.scan_pos, w.radio, w.rssi
     ipad_off, phone_off, ipad_boot, phone_boot, w0, w1 = w.ipad_off, w.phone_off, w.ipad_boot, w.phone_boot, w.w0, w.w1
     uptime_ns = np.round((T - ipad_boot) * 1e9).astype(np.int64)
@@ -230,7 +236,7 @@ def simulate_day(
     _write_json(truth / "walls.json", building.wall_map())
     _write_json(truth / "building.json", {**building.to_json(), "radio": radio_params_json(radio.params),
                                           "walk": walk_params.as_dict(), "seed": seed, "day": day})
-    return DayOutput(day, folder, csv_path, rec, truth, len(T), len(st))
+    return DayOutput(day, folder, csv_path, rec, truth, len(T), len(st), walk.pos_b[:, :2])
 
 
 def _event_counts(events: list[dict]) -> dict:
@@ -270,6 +276,9 @@ class ScenarioParams(Config):
     tz: str = setting(DEFAULT_TZ, help="time zone of the phone's write_time and of the recording id")
     start: str = setting(DEFAULT_START, help="local start time of day 0 (YYYY-MM-DD HH:MM:SS)")
     full_width: bool = setting(True, help="17-value WiFi rows (Android SDK >= 33); False writes 12")
+    later_walks: str = setting("anywhere", choices=("anywhere", "surveyed"),
+                               help="where later walks go: any corridor, or those the day-0 survey walked "
+                               "(a re-survey or test walk of the mapped part)")
 
     def validate(self) -> None:
         """Bounds, whole non-negative days, a known time zone and a parseable start."""
@@ -303,6 +312,7 @@ def simulate_scenario(
     start: str = DEFAULT_START,
     full_width: bool = True,
     progress: Callable[[str, int, int], None] | None = None,
+    later_walks: str = "anywhere",
 ) -> Scenario:
     """Write the day-0 survey and later test walks under ``out/dayNN/`` (deterministic for seed)."""
     out = Path(out)
@@ -311,7 +321,7 @@ def simulate_scenario(
     except (TypeError, ValueError):
         raise ConfigError(f"days must be whole days, got {days!r}", field="days") from None
     sp = ScenarioParams(seed=seed, days=tuple(days), minutes=minutes, test_minutes=test_minutes, tz=tz,
-                        start=start, full_width=full_width)
+                        start=start, full_width=full_width, later_walks=later_walks)
     bp = building if isinstance(building, BuildingParams) else BuildingParams.from_overrides({"seed": seed, **(building or {})})
     rp = radio if isinstance(radio, RadioParams) else RadioParams.from_overrides(radio)
     wp = walk if isinstance(walk, WalkParams) else WalkParams.from_overrides(walk)
@@ -329,9 +339,14 @@ def simulate_scenario(
         if progress is not None:
             progress(f"day {d:02d}", 0, n_frames)
             cb = lambda k, _d=d, _n=n_frames: progress(f"day {_d:02d}", k, _n)  # noqa: E731
-        sc.days.append(simulate_day(out, d, b, rm, seed, mins, wp, start_d, tz=tz, full_width=full_width, progress=cb))
+        allowed = None
+        if d > 0 and sp.later_walks == "surveyed" and sc.days and sc.days[0].day == 0:
+            allowed = surveyed_edges(b, sc.days[0].path_xy) or None
+        sc.days.append(simulate_day(out, d, b, rm, seed, mins, wp, start_d, tz=tz, full_width=full_width, progress=cb,
+                                    allowed=allowed))
     _write_json(out / "scenario.json", {
         "seed": seed, "days": days, "minutes": minutes, "test_minutes": tm, "timezone": tz, "start": start,
+        "later_walks": sp.later_walks,
         "folders": [str(x.folder.name) for x in sc.days],
     })
     return sc

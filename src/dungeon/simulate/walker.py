@@ -66,20 +66,49 @@ def _rz(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def plan_route(building: Building, length_m: float, rng: np.random.Generator, start: int | None = None) -> np.ndarray:
-    """Corridor waypoints (K, 2): a walk preferring unvisited corridors, so it loops and revisits."""
+def surveyed_edges(building: Building, path_xy: np.ndarray, within_m: float = 1.5,
+                   share: float = 0.8) -> frozenset[tuple[int, int]]:
+    """Corridor edges (i, j), i < j, of which a walk passed ``share`` of the centre line within ``within_m``."""
+    nodes, edges = building.corridor_graph()
+    path = np.asarray(path_xy, dtype=float)[:, :2]
+    kept = set()
+    for a, b in edges:
+        n = max(2, int(np.linalg.norm(nodes[b] - nodes[a]) / 1.0) + 1)
+        pts = nodes[a] + np.linspace(0.0, 1.0, n)[:, None] * (nodes[b] - nodes[a])
+        near = np.array([np.min(np.sum((path - q) ** 2, axis=1)) <= within_m ** 2 for q in pts])
+        if near.mean() >= share:
+            kept.add((min(a, b), max(a, b)))
+    return frozenset(kept)
+
+
+def plan_route(building: Building, length_m: float, rng: np.random.Generator, start: int | None = None,
+               allowed: frozenset[tuple[int, int]] | None = None) -> np.ndarray:
+    """Corridor waypoints (K, 2): a walk preferring unvisited corridors, so it loops and revisits.
+
+    With ``allowed`` (edges (i, j), i < j) the walk keeps to those corridors where it can (a later
+    walk through the part of the building the survey covered); a node with none of them left
+    falls back to every corridor.
+    """
     nodes, edges = building.corridor_graph()
     adj: dict[int, list[int]] = {i: [] for i in range(len(nodes))}
     for a, b in edges:
         adj[a].append(b)
         adj[b].append(a)
     visits: dict[tuple[int, int], int] = {}
-    cur = int(rng.integers(len(nodes))) if start is None else start
+    inside = sorted({i for e in allowed for i in e}) if allowed else []
+    if start is not None:
+        cur = start
+    elif inside:
+        cur = int(inside[int(rng.integers(len(inside)))])
+    else:
+        cur = int(rng.integers(len(nodes)))
     prev = -1
     route = [cur]
     total = 0.0
     while total < length_m:
         nbrs = adj[cur]
+        if allowed:
+            nbrs = [n for n in nbrs if (min(cur, n), max(cur, n)) in allowed] or nbrs
         if not nbrs:
             break
         score = []
@@ -242,11 +271,13 @@ def simulate_walk(
     rng: np.random.Generator,
     params: WalkParams | None = None,
     floor: int = 0,
+    allowed: frozenset[tuple[int, int]] | None = None,
 ) -> Walk:
     """A walk of ``minutes`` along the corridors: true poses and drifting ARKit poses.
 
     With ``params.floors`` listing several floors (and a building with a lift), the walk covers
     each floor in turn and rides the lift between them; otherwise it stays on ``floor``.
+    ``allowed`` keeps the route to those corridor edges where it can (see :func:`plan_route`).
     """
     p = params or WalkParams()
     duration = minutes * 60.0
@@ -258,7 +289,7 @@ def simulate_walk(
         raise ConfigError(f"walk floors {floors} outside the building's {building.params.floors} floors", field="floors")
     xs, hs, zs = [], [], []
     if len(floors) == 1:
-        wp = plan_route(building, p.speed * duration * 1.05 + 5.0, rng)
+        wp = plan_route(building, p.speed * duration * 1.05 + 5.0, rng, allowed=allowed)
         if p.room_visits > 0:
             wp = with_room_visits(building, wp, p.room_visits, rng)
         xy, hd = _leg(wp, p, rng, n_total)
@@ -270,7 +301,7 @@ def simulate_walk(
         per = (duration - p.ride_s * (len(floors) - 1)) / len(floors)
         for k, f in enumerate(floors):
             last = k == len(floors) - 1
-            wp = plan_route(building, p.speed * per * (1.05 if last else 0.7), rng, start=lift)
+            wp = plan_route(building, p.speed * per * (1.05 if last else 0.7), rng, start=lift, allowed=allowed)
             if not last:  # come back to the lift
                 end = int(np.argmin(np.linalg.norm(nodes - wp[-1], axis=1)))
                 wp = np.vstack([wp, nodes[_shortest(nodes, edges, end, lift)[1:]]])

@@ -56,6 +56,8 @@ class DemoConfig(Config):
     days: tuple[int, ...] = setting((0, 1, 2, 10), help="Days: 0 is the survey, later days are evaluated.")
     minutes: float = setting(8.0, help="Survey length (minutes).", gt=0)
     test_minutes: float = setting(2.0, help="Test walk length (minutes).", gt=0)
+    later_walks: str = setting("surveyed", choices=("anywhere", "surveyed"),
+                               help="Later days walk the corridors the survey walked, or any corridor.")
     fps: float = setting(3.0, help="Camera records per second.", gt=0)
     lidar: bool = setting(True, help="Map day 0 and align later days (off: WiFi only).")
     cloud: str = setting("quick", help="Later days' clouds for alignment: 'quick' (recorded poses) or 'map' (slower).",
@@ -95,11 +97,12 @@ def _as_scans(table) -> list[dict]:
 
 # --------------------------------------------------------------------------- stages
 def stage_simulate(state: DemoState, minutes: float, test_minutes: float, fps: float,
-                   progress: Counter | None = None, building: dict | None = None) -> Scenario:
+                   progress: Counter | None = None, building: dict | None = None,
+                   later_walks: str = "surveyed") -> Scenario:
     """Write the scenario (day-0 survey + test walks)."""
     state.scenario = simulate_scenario(
         state.work / "scenario", seed=state.seed, days=state.days, minutes=minutes, test_minutes=test_minutes,
-        building=building, walk={"fps": fps}, tz=TZ, progress=progress,
+        building=building, walk={"fps": fps}, tz=TZ, progress=progress, later_walks=later_walks,
     )
     return state.scenario
 
@@ -384,7 +387,8 @@ def run_demo(
         raise StageError("--no-lidar")
 
     ok, _ = stage("simulate", lambda: stage_simulate(state, minutes, test_minutes, fps,
-                                                     rep.counter("simulate", cumulative=False), building))
+                                                     rep.counter("simulate", cumulative=False), building,
+                                                     cfg.later_walks))
     if not ok:
         return _result(state, t0, None)
     mcfg = map_config if map_config is not None else (default_map_config(cfg.map_voxel_m) if lidar else None)
