@@ -331,17 +331,15 @@ def default_map_config(voxel_m: float = 0.1, workers: int | None = None) -> Any:
 def default_align_params(min_fitness: float = 0.3) -> Any:
     """Demo alignment settings: the library's, but accepting ICP fitness >= 0.3.
 
-    A 2-minute test walk in the 100 m x 80 m floor leaves parts of its cloud outside the 8-minute
-    survey's, so a right alignment scores fitness 0.3-0.5 (measured: 1 deg / 0.9 m off at 0.46).
-    The WiFi-residual limit stays at 10 m for a tie broken by a residual margin that is not clear
-    (with a 20 m limit an earlier version picked a corridor-shifted alignment, 12.6 m off). Seed 7,
-    day 10: the walk overlaps the survey so little that the true placement fits 0.31 while three
-    placements 91 deg off fit 0.42-0.47, so the aged WiFi decides (:func:`dungeon.mapping.placement.choose`).
-    With the radio of the second round the stable access points agreed with the right placement
-    (55 % of readings vs 31 %) and day 10 was aligned 2.0 deg / 2.4 m off; with the harder radio
-    of the third round the right placement's residual (34 m) and agreement (42 %) are no better
-    than the wrong ones', and day 10 is refused: nothing supports the right placement. A refused
-    day is scored against the true positions and its row in the alignment table gives the refused
+    A 2-minute later walk covers a small part of the 8-minute survey's cloud, so a right alignment
+    scores fitness 0.3-0.7. The WiFi-residual limit stays at 10 m for a tie broken by a residual
+    margin that is not clear (with a 20 m limit an earlier version picked a corridor-shifted
+    alignment, 12.6 m off). The demo's later walks keep to the surveyed corridors
+    (``later_walks="surveyed"``): when they could leave them (seed 7, day 10) the true placement fit
+    only 0.31 (29 % of its walls seen by the survey) against 0.42-0.47 for placements 91 deg off,
+    the aged WiFi could not separate them and the day was refused; keeping to them, seed 7 aligns
+    days 1 / 2 / 10 by geometry (0.13 deg / 0.05 m, 0.04 / 0.21, 0.06 / 0.33). A refused day is
+    scored against the true positions and its row in the alignment table gives the refused
     placement's error.
     """
     from dungeon.mapping.align import AlignParams
