@@ -21,6 +21,8 @@ CATCHES = {"Exception": BUILTIN, "LookupError": {"KeyError", "IndexError", "Look
            "ArithmeticError": {"ZeroDivisionError", "ArithmeticError"}, "OSError": {"OSError", "IOError"}}
 #: methods whose protocol is a built-in exception (attribute lookup)
 PROTOCOL = {"__getattr__", "__getattribute__", "__delattr__"}
+#: ... and the built-ins a subscript may raise (the sequence and mapping protocols)
+SUBSCRIPT = {"IndexError", "KeyError"}
 LIBRARY = [p for p in sorted(PKG.rglob("*.py")) if p.relative_to(PKG).parts[0] not in ("cli", "__main__.py")]
 
 
@@ -46,23 +48,25 @@ def _bare_raises(path: Path) -> list[str]:
     tree = ast.parse(path.read_text(encoding="utf-8"))
     bad: list[str] = []
 
-    def visit(node: ast.AST, handlers: list[list[ast.ExceptHandler]], validator: bool) -> None:
+    def visit(node: ast.AST, handlers: list[list[ast.ExceptHandler]], validator: bool, subscript: bool = False) -> None:
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
             validator = (validator or any("validator" in ast.unparse(d) for d in node.decorator_list)
                          or node.name in PROTOCOL)
+            subscript = node.name == "__getitem__"
             handlers = []  # a function body runs where it is called, not inside the enclosing try
         if isinstance(node, ast.Raise) and node.exc is not None:
             exc = _name(node.exc)
-            if exc in BUILTIN and not validator and not any(_handled(h, exc) for h in handlers):
+            if (exc in BUILTIN and not validator and not (subscript and exc in SUBSCRIPT)
+                    and not any(_handled(h, exc) for h in handlers)):
                 bad.append(f"{path.relative_to(PKG.parent)}:{node.lineno} raises {exc}")
         if isinstance(node, ast.Try):
             for child in node.body:
-                visit(child, handlers + [node.handlers], validator)
+                visit(child, handlers + [node.handlers], validator, subscript)
             for child in node.handlers + node.orelse + node.finalbody:
-                visit(child, handlers, validator)
+                visit(child, handlers, validator, subscript)
             return
         for child in ast.iter_child_nodes(node):
-            visit(child, handlers, validator)
+            visit(child, handlers, validator, subscript)
 
     visit(tree, [], False)
     return bad

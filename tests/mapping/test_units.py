@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dungeon.errors import ConfigError
+from dungeon.errors import ConfigError, StageError
 from dungeon.mapping import posegraph as pg
 from dungeon.mapping import registration as rg
 from dungeon.mapping import trajectory as tj
@@ -169,6 +169,8 @@ def test_depth_file_rows_are_a_plain_npy(tmp_path):
     with DepthFile.create(tmp_path / "depth.npy", frames.shape) as out:
         for r in (4, 0, 2):
             out.write(r, frames[r])
+        with pytest.raises(StageError, match="row 5 outside"):
+            out.write(5, frames[0])  # never past the end of the cache
     stored = np.load(tmp_path / "depth.npy")
     assert stored.dtype == np.float16 and np.array_equal(stored[[0, 2, 4]], frames[[0, 2, 4]])
     assert not stored[[1, 3]].any()  # rows never written stay zero

@@ -19,7 +19,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from dungeon.config import Config, setting
-from dungeon.errors import ConfigError, InputError
+from dungeon.errors import ConfigError, InputError, StageError
 from dungeon.mapping.camera import arkit_to_open3d, invert
 
 
@@ -75,19 +75,23 @@ class DepthFile:
     def __len__(self) -> int:
         return self.shape[0]
 
-    def _at(self, r: int) -> int:
+    def _at(self, r: int) -> int | None:
+        """The byte offset of row ``r`` (negative counts from the end), None outside the file."""
         r = int(r)
-        if not -len(self) <= r < len(self):
-            raise IndexError(f"depth row {r} of {len(self)}")
-        return self._offset + (r % len(self)) * self._row
+        return self._offset + (r % len(self)) * self._row if -len(self) <= r < len(self) else None
 
     def __getitem__(self, r: int) -> np.ndarray:
-        buf = os.pread(self._fh.fileno(), self._row, self._at(r))
-        return np.frombuffer(buf, self.dtype).reshape(self.shape[1:])
+        at = self._at(r)
+        if at is None:
+            raise IndexError(f"depth row {r} of {len(self)}")  # the sequence protocol
+        return np.frombuffer(os.pread(self._fh.fileno(), self._row, at), self.dtype).reshape(self.shape[1:])
 
     def write(self, r: int, frame: np.ndarray) -> None:
         """Store one row."""
-        os.pwrite(self._fh.fileno(), np.ascontiguousarray(frame, self.dtype).tobytes(), self._at(r))
+        at = self._at(r)
+        if at is None:
+            raise StageError(f"depth row {r} outside the frame cache's {len(self)} rows")
+        os.pwrite(self._fh.fileno(), np.ascontiguousarray(frame, self.dtype).tobytes(), at)
 
     def close(self) -> None:
         """Close the file."""
