@@ -41,7 +41,7 @@ from dungeon.mapping import correlative
 from dungeon.mapping.floorplan import floor_levels
 from dungeon.mapping.placement import (Hypothesis, WifiEvidence, choose, distinct, pick_by_wifi, refusal,
                                        wifi_agreement, wifi_estimates, wifi_residual)
-from dungeon.mapping.rigid import transform_error
+from dungeon.mapping.rigid import apply, transform_error, yaw_transform
 from dungeon.types import ARKIT_TO_SITE, FingerprintTable, Trajectory, arkit_to_site
 
 __all__ = ["AlignParams", "AlignmentResult", "FloorFit", "Hypothesis", "align_clouds", "apply", "check",
@@ -152,25 +152,10 @@ class AlignmentResult:
 
 
 # -- small geometry helpers -------------------------------------------------------------------
-def yaw_transform(yaw_rad: float, t: np.ndarray | tuple = (0.0, 0.0, 0.0)) -> np.ndarray:
-    """4x4 rotation about z by ``yaw_rad`` then translation ``t``."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    m = np.eye(4)
-    m[:2, :2] = [[c, -s], [s, c]]
-    m[:3, 3] = np.asarray(t, float)
-    return m
-
-
 def project_to_4dof(t: np.ndarray) -> np.ndarray:
     """The nearest yaw-only transform (gravity known): keep yaw and translation."""
     t = np.asarray(t, float)
     return yaw_transform(math.atan2(t[1, 0] - t[0, 1], t[0, 0] + t[1, 1]), t[:3, 3])
-
-
-def apply(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Points (N, 3) through a 4x4 transform."""
-    p = np.asarray(pts, float)
-    return p @ t[:3, :3].T + t[:3, 3]
 
 
 def trajectory_to_site(traj: Trajectory, transform: np.ndarray) -> Trajectory:

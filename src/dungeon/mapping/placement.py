@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from dungeon.errors import AlignmentError
-from dungeon.mapping.rigid import transform_error
+from dungeon.mapping.rigid import apply, transform_error, yaw_transform
 from dungeon.types import FingerprintTable
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -85,11 +85,6 @@ def distinct(a: np.ndarray, b: np.ndarray, yaw_tol_deg: float, t_tol: float) -> 
     return r > yaw_tol_deg or t > t_tol
 
 
-def _apply(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    p = np.asarray(pts, float)
-    return p @ t[:3, :3].T + t[:3, 3]
-
-
 # -- WiFi ------------------------------------------------------------------------------------------
 def wifi_estimates(survey: FingerprintTable, site: FingerprintTable, k: int) -> tuple[np.ndarray, np.ndarray, int]:
     """Site-frame positions of the survey's fingerprints by the product's localizer fitted on the site.
@@ -109,7 +104,7 @@ def wifi_estimates(survey: FingerprintTable, site: FingerprintTable, k: int) -> 
 def wifi_residual(t: np.ndarray, own_positions: np.ndarray, anchors: np.ndarray) -> float:
     """Median distance between the survey's positions under ``t`` and their WiFi estimates (3-D: a
     placement on the wrong storey is as far off as the storey is high)."""
-    moved = _apply(t, own_positions)
+    moved = apply(t, own_positions)
     return float(np.median(np.linalg.norm(moved - np.asarray(anchors, float), axis=1)))
 
 
@@ -129,7 +124,7 @@ def wifi_agreement(t: np.ndarray, survey: FingerprintTable, site: FingerprintTab
     si, ti = {b: j for j, b in enumerate(survey.bssids)}, {b: j for j, b in enumerate(site.bssids)}
     q = np.asarray(survey.rssi, float)[:, [si[b] for b in common]]
     d = np.asarray(site.rssi, float)[:, [ti[b] for b in common]]
-    placed = _apply(t, np.asarray(survey.positions, float))
+    placed = apply(t, np.asarray(survey.positions, float))
     tree = cKDTree(np.asarray(site.positions, float)[:, :2])
     agree = total = 0
     for i, near in enumerate(tree.query_ball_point(placed[:, :2], p.agree_radius_m)):
@@ -207,11 +202,7 @@ def wifi_seed(own_positions: np.ndarray, anchors: np.ndarray, iterations: int = 
         rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
         r = np.linalg.norm(a @ rot.T + shift - b, axis=1)
         w = 1.0 / (1.0 + (r / max(2.0 * float(np.median(r)), 0.5)) ** 2)
-    m = np.eye(4)
-    m[:2, :2] = rot
-    m[:2, 3] = shift
-    m[2, 3] = dz
-    return m, float(np.median(r))
+    return yaw_transform(yaw, (shift[0], shift[1], dz)), float(np.median(r))
 
 
 def pick_by_wifi(peaks: list[Hypothesis], best_score: float, wifi: WifiEvidence, p: "AlignParams") -> list[Hypothesis]:

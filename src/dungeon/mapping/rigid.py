@@ -1,4 +1,4 @@
-"""Rigid transforms: inverse, the one rotation-error convention, small-error vectors.
+"""Rigid transforms: inverse, applying one, a yaw-only transform, the one rotation-error convention, small-error vectors.
 
 The rotation error between two poses is the geodesic angle of their relative rotation
 (``|rotvec(R_a^T R_b)|``, degrees) everywhere in the product: loop residuals, alignment errors
@@ -22,6 +22,21 @@ def invert(t: np.ndarray) -> np.ndarray:
     out[..., :3, 3] = -np.einsum("...ij,...j->...i", rt, t[..., :3, 3])
     out[..., 3, 3] = 1.0
     return out
+
+
+def apply(t: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Points (N, 3) through a 4x4 transform."""
+    p = np.asarray(pts, float)
+    return p @ t[:3, :3].T + t[:3, 3]
+
+
+def yaw_transform(yaw_rad: float, t: np.ndarray | tuple = (0.0, 0.0, 0.0)) -> np.ndarray:
+    """4x4 rotation about z by ``yaw_rad`` then translation ``t``."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    m = np.eye(4)
+    m[:2, :2] = [[c, -s], [s, c]]
+    m[:3, 3] = np.asarray(t, float)
+    return m
 
 
 def rotvec(r: np.ndarray) -> np.ndarray:
