@@ -139,25 +139,13 @@ def cycle_error(a: PairResult, b: PairResult, references: Sequence[np.ndarray]) 
     return error_vector(invert(ss) @ invert(np.asarray(a.transformation)) @ tt @ np.asarray(b.transformation))
 
 
-def pair_consistency(a: PairResult, b: PairResult, references: Sequence[np.ndarray], odo_cov: np.ndarray,
-                     covs: tuple[np.ndarray, np.ndarray]) -> float:
-    """Mahalanobis distance of the cycle loop a -> odometry -> loop b -> odometry (0 when they agree).
-
-    Two loops of the same revisit are joined by short odometry chains, so they must agree
-    closely; loops far apart in time are tested only as loosely as the drift allows.
-    """
-    v = cycle_error(a, b, references)
-    cov = (chain_covariance(odo_cov, a.source, b.source) + chain_covariance(odo_cov, a.target, b.target)
-           + covs[0] + covs[1])
-    return float(np.sqrt(max(v @ np.linalg.solve(cov, v), 0.0)))
-
-
 def pair_consistencies(loops: Sequence[PairResult], references: Sequence[np.ndarray], odo_cov: np.ndarray,
                        covs: Sequence[np.ndarray], pairs: np.ndarray, chunk: int = 4096) -> np.ndarray:
-    """:func:`pair_consistency` of many loop pairs at once: (P,) Mahalanobis distances of ``pairs`` (P, 2).
+    """Mahalanobis distances (P,) of the cycles loop a -> odometry -> loop b -> odometry, for ``pairs`` (P, 2).
 
-    The same cycle test, batched (the pairwise test over every two loops of a long survey is
-    quadratic in the loops: one Python call per pair took most of the pose-graph stage).
+    0 when two loops agree. Two loops of the same revisit are joined by short odometry chains, so
+    they must agree closely; loops far apart in time are tested only as loosely as the drift
+    allows. Batched: the test over every two loops of a long survey is quadratic in the loops.
     """
     from scipy.spatial.transform import Rotation
 
