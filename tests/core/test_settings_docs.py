@@ -1,9 +1,9 @@
-"""The README documents every setting, and the CLI restates no default (as datasette's docs tests do).
+"""docs/settings.md documents every setting, and the CLI restates no default (as datasette's docs tests do).
 
 - every configuration dataclass of the package derives from :class:`dungeon.config.Config`, and
   every field of one is a :func:`~dungeon.config.setting` (with help) or a nested stage config;
-- every setting of every Config subclass is in the README's "Settings" section, in its class's
-  table, with its default (``python scripts/settings_doc.py --write`` regenerates the section);
+- every setting of every Config subclass is in docs/settings.md, in its class's table, with its
+  default, and the file is exactly what ``python scripts/settings_doc.py --write`` writes;
 - every CLI option named like a config field (``--window`` ~ ``window_s``) has that field's default.
 """
 
@@ -20,7 +20,8 @@ import pytest
 from dungeon.config import Config, iter_settings
 
 ROOT = Path(__file__).resolve().parents[2]
-README = (ROOT / "README.md").read_text(encoding="utf-8")
+SETTINGS_DOC = ROOT / "docs" / "settings.md"
+DOC = SETTINGS_DOC.read_text(encoding="utf-8")
 
 
 def _load_generator():
@@ -40,15 +41,9 @@ UNITS = ("s", "m", "db", "dbm", "deg", "px", "mb", "bytes", "ms", "hz", "days", 
 
 
 
-def _section() -> str:
-    m = re.search(r"^## Settings\n(.*?)(?=^## )", README, flags=re.S | re.M)
-    assert m, "README has no '## Settings' section"
-    return m.group(1)
-
-
 def _blocks() -> dict[str, str]:
-    """Class name -> its part of the Settings section (from its '`Name` (module)' line to the next)."""
-    text = _section()
+    """Class name -> its part of docs/settings.md (from its '`Name` (module)' line to the next)."""
+    text = DOC
     starts = [(m.start(), m.group(1)) for m in re.finditer(r"^`(\w+)` \(dungeon\.[\w.]+\)", text, flags=re.M)]
     return {name: text[a: b] for (a, name), (b, _) in zip(starts, starts[1:] + [(len(text), "")])}
 
@@ -79,9 +74,9 @@ def test_every_field_is_a_setting(cls):
 
 
 @pytest.mark.parametrize("cls", CLASSES, ids=[c.__name__ for c in CLASSES])
-def test_every_setting_is_in_the_readme(cls):
+def test_every_setting_is_in_the_settings_doc(cls):
     blocks = _blocks()
-    assert cls.__name__ in blocks, f"README Settings has no table for {cls.__name__} ({cls.__module__})"
+    assert cls.__name__ in blocks, f"docs/settings.md has no table for {cls.__name__} ({cls.__module__})"
     block = blocks[cls.__name__]
     missing = []
     for f in dataclasses.fields(cls):
@@ -91,8 +86,19 @@ def test_every_setting_is_in_the_readme(cls):
             want = f"| `{f.name}` | `{GEN.default_text(f)}` |"
         if want not in block:
             missing.append(want)
-    assert not missing, (f"README Settings, {cls.__name__}: missing or wrong rows {missing}; "
+    assert not missing, (f"docs/settings.md, {cls.__name__}: missing or wrong rows {missing}; "
                          "run `python scripts/settings_doc.py --write`")
+
+
+def test_the_settings_doc_is_up_to_date():
+    """docs/settings.md is what the generator writes now (help texts and bounds included)."""
+    assert DOC == GEN.document(), "docs/settings.md is out of date: run `python scripts/settings_doc.py --write`"
+
+
+def _has_defaults(cls: type) -> bool:
+    """Every field of a config class has a default (only then can an option restate one)."""
+    return all(f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING  # type: ignore[misc]
+               for f in dataclasses.fields(cls))
 
 
 def _leaf_values(cfg: Config, prefix: str = ""):
@@ -109,11 +115,9 @@ def _fields_of(classes) -> dict[str, list[tuple[str, object]]]:
     """Leaf setting name -> [(dotted owner, default)] of some config classes (nested values as composed)."""
     out: dict[str, list[tuple[str, object]]] = {}
     for cls in classes:
-        try:
-            inst = cls()
-        except Exception:  # noqa: BLE001 - a config without defaults cannot be restated by an option
+        if not _has_defaults(cls):  # a config with required fields: no default an option could restate
             continue
-        for dotted, value in _leaf_values(inst):
+        for dotted, value in _leaf_values(cls()):  # building it must not fail: its defaults are valid
             out.setdefault(dotted.rsplit(".", 1)[-1], []).append((f"{cls.__name__}.{dotted}", value))
     return out
 
