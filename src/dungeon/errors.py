@@ -48,6 +48,16 @@ class InputError(DungeonError):
     http_status = 422
 
 
+class WalkRefused(InputError):
+    """A phone walk that cannot be placed (:func:`dungeon.tracking.place.place_walk`); ``reason`` is
+    one of ``no_scans``, ``no_fixes``, ``no_motion``, ``unknown_floor``, ``outside_walls``."""
+
+    def __init__(self, reason: str, message: str, *, path: str | Path | None = None,
+                 field: str | None = None) -> None:
+        self.reason = reason
+        super().__init__(message, path=path, field=field)
+
+
 class UnknownFormatError(InputError):
     """A format name or file layout that no reader handles."""
 

@@ -13,7 +13,8 @@ from dungeon.tracking.replay import ReplayConfig
 
 FORMATS = ("ms-trace",)
 ROWS = (("per_scan", "per scan (localizer)"), ("tracked_wifi_only", "tracked, WiFi only (Kalman)"),
-        ("tracked", "tracked (motion + walls + WiFi)"), ("tracked_smoothed", "tracked, fixed-lag smoothed"))
+        ("tracked", "tracked (motion + walls + WiFi)"), ("tracked_smoothed", "tracked, fixed-lag smoothed"),
+        ("smoothed", "smoothed (whole walk, offline)"))
 
 
 def replay(
@@ -64,7 +65,8 @@ def _print(s: dict[str, Any], title: str) -> None:
 
     t = Table(title=f"{title}: {s['walks']} walks, {s['scans']} scans",
               caption=f"walls: {s['walls'] or 'none'}; answered by the particles: "
-                      f"{100 * s['tracked_by_particles']:.0f} % of scans; calibration: {s['calibration']}")
+                      f"{100 * s['tracked_by_particles']:.0f} % of scans; smoothed 68 % radius covers "
+                      f"{100 * s.get('smoothed_coverage', float('nan')):.0f} % of scans; calibration: {s['calibration']}")
     t.add_column("estimator")
     for col in ("mean 2d", "median 2d", "p75 2d", "max 2d", "mean 3d", "x per scan"):
         t.add_column(col, justify="right")

@@ -510,6 +510,52 @@ def _wall_stops(first: np.ndarray, stop: np.ndarray, p: np.ndarray, w: np.ndarra
         ww += out[i] * out[i]
     return out, ww
 
+
+def _two_filter_weights(fxy: np.ndarray, fw: np.ndarray, bxy: np.ndarray, bw: np.ndarray, h: float,
+                        fix_x: float, fix_y: float, fix_sigma: float, outlier_prob: float,
+                        outlier_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two-filter smoother's weights (:func:`dungeon.tracking.smoother.smooth_walk`): each forward
+    particle (``fxy`` (2, n), weights ``fw``) times the backward cloud's Gaussian kernel density
+    (bandwidth ``h``) at it, and each backward particle times the forward cloud's, both divided by
+    the fix's likelihood (Gaussian of ``fix_sigma`` plus the uniform outlier; ``fix_sigma`` 0: no
+    fix). Each set is normalised to 1/2 (a set whose products all vanish keeps its own weights)."""
+    n, m = fw.shape[0], bw.shape[0]
+    inv = -0.5 / (h * h)
+    kf = np.zeros(n)
+    kb = np.zeros(m)
+    for i in range(n):
+        xi, yi = fxy[0, i], fxy[1, i]
+        for j in range(m):
+            dx, dy = xi - bxy[0, j], yi - bxy[1, j]
+            k = math.exp((dx * dx + dy * dy) * inv)
+            kf[i] += bw[j] * k
+            kb[j] += fw[i] * k
+    lik_out = outlier_prob / (math.pi * outlier_radius * outlier_radius)
+    out_f = np.empty(n)
+    out_b = np.empty(m)
+    for side in range(2):
+        xy, w, kern, out = (fxy, fw, kf, out_f) if side == 0 else (bxy, bw, kb, out_b)
+        total = 0.0
+        for i in range(w.shape[0]):
+            lik = 1.0
+            if fix_sigma > 0:
+                dx, dy = xy[0, i] - fix_x, xy[1, i] - fix_y
+                lik = ((1.0 - outlier_prob) / (2.0 * math.pi * fix_sigma * fix_sigma)
+                       * math.exp(-0.5 * (dx * dx + dy * dy) / (fix_sigma * fix_sigma)) + lik_out)
+            out[i] = w[i] * kern[i] / lik
+            total += out[i]
+        if total > 0:
+            for i in range(w.shape[0]):
+                out[i] = 0.5 * out[i] / total
+        else:
+            total = 0.0
+            for i in range(w.shape[0]):
+                total += w[i]
+            for i in range(w.shape[0]):
+                out[i] = 0.5 * w[i] / total
+    return out_f, out_b
+
+
 if njit is not None:
     _cell = njit(cache=True, nogil=True, inline="always")(_cell)
     _radius_at = njit(cache=True, nogil=True, inline="always")(_radius_at)
@@ -522,7 +568,8 @@ if njit is not None:
     systematic_indices = njit(cache=True, nogil=True)(_systematic_indices)
     weighted_moments = njit(cache=True, nogil=True)(_weighted_moments)
     wall_stops = njit(cache=True, nogil=True)(_wall_stops)
+    two_filter_weights = njit(cache=True, nogil=True)(_two_filter_weights)
 else:  # pragma: no cover - the same functions run as (slow) Python
     first_wall_hits, move_particles, detect_steps = _first_wall_hits, _move_particles, _detect_steps
     pdr_headings, fix_weights, systematic_indices = _pdr_headings, _fix_weights, _systematic_indices
-    weighted_moments, wall_stops = _weighted_moments, _wall_stops
+    weighted_moments, wall_stops, two_filter_weights = _weighted_moments, _wall_stops, _two_filter_weights

@@ -12,6 +12,8 @@ localized one by one and fed in time order with the IMU samples since the previo
 - ``tracked``: :class:`~dungeon.tracking.fused.FusedTracker` (motion + walls + fixes, causal),
 - ``tracked_wifi_only``: the Kalman tracker on the fixes alone,
 - ``tracked_smoothed`` (with ``smoother_lag_s``): the particles' fixed-lag smoothed positions,
+- ``smoothed``: the whole-walk (offline) two-filter smoother of :mod:`dungeon.tracking.smoother`,
+  with ``smoothed_coverage``: the share of scans whose error is within its reported radius,
 
 each scored with the Table 1 statistics (2-D and 3-D) against the waypoint-interpolated truth.
 """
@@ -33,6 +35,7 @@ from dungeon.tracking.calibrate import CalibrationWalk, MotionCalibration, calib
 from dungeon.tracking.fused import FusedConfig, FusedTracker, Walls
 from dungeon.tracking.kalman import Tracker
 from dungeon.tracking.motion import SENSORS, SensorBatch
+from dungeon.tracking.smoother import SmootherConfig, smooth_walk, walk_steps
 from dungeon.tracking.walls import WallMap, load_ms_floor
 
 Progress = Callable[[str, int, int], None] | None
@@ -50,6 +53,7 @@ class ReplayConfig(Config):
     use_motion: bool = setting(True, help="feed the walks' IMU to the tracker")
     calibrate: bool = setting(True, help="learn step length and heading offset from the database walks")
     tracker: FusedConfig = nested(FusedConfig)
+    smoother: SmootherConfig = nested(SmootherConfig)
 
 
 @dataclass
@@ -89,6 +93,8 @@ class WalkReplay:
     smoothed: np.ndarray | None = None
     sources: list[str] = field(default_factory=list)
     motion: list[str] = field(default_factory=list)
+    offline: np.ndarray | None = None  # the whole-walk smoother's positions (n, 3)
+    offline_radius: np.ndarray | None = None  # and its 68 % radii (n,)
 
 
 @dataclass
@@ -127,6 +133,13 @@ def score(walks: Sequence[WalkReplay], smoothed: bool = False) -> dict[str, Any]
         out[key] = summarize(_stack(walks, key), truth)
     if smoothed:
         out["tracked_smoothed"] = summarize(_stack(walks, "smoothed"), truth)
+    if walks and all(w.offline is not None for w in walks):
+        est = _stack(walks, "offline")
+        out["smoothed"] = summarize(est, truth)
+        radius = np.concatenate([w.offline_radius for w in walks])
+        err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
+        ok = np.isfinite(err) & np.isfinite(radius)
+        out["smoothed_coverage"] = float(np.mean(err[ok] <= radius[ok])) if ok.any() else float("nan")
     sources = [x for w in walks for x in w.sources]
     out["tracked_by_particles"] = float(np.mean([x == "particles" for x in sources])) if sources else 0.0
     motions = [m for w in walks for m in w.motion]
@@ -136,8 +149,9 @@ def score(walks: Sequence[WalkReplay], smoothed: bool = False) -> dict[str, Any]
 
 # ---------------------------------------------------------------------- one walk
 def replay_walk(walk: WalkInput, estimates: Sequence[Estimate], config: FusedConfig, walls: Walls = None,
-                smoother_lag_s: float | None = None) -> WalkReplay:
-    """Feed one walk's estimates and motion through the fused and the Kalman trackers."""
+                smoother_lag_s: float | None = None, offline: SmootherConfig | None = None) -> WalkReplay:
+    """Feed one walk's estimates and motion through the fused and the Kalman trackers (and, with
+    ``offline``, the whole-walk smoother)."""
     times = walk.times
     fused = FusedTracker(config, walls)
     kalman = Tracker(config.kalman)
@@ -162,7 +176,30 @@ def replay_walk(walk: WalkInput, estimates: Sequence[Estimate], config: FusedCon
                 s = fused.smoothed(i - k)
                 if s is not None:
                     smoothed[k, :2] = s
-    return WalkReplay(walk.name, times, walk.truth, per_scan, tracked, wifi, smoothed, sources, motion)
+    out = WalkReplay(walk.name, times, walk.truth, per_scan, tracked, wifi, smoothed, sources, motion)
+    if offline is not None:
+        out.offline, out.offline_radius = offline_track(walk, estimates, config, walls, tracked, offline)
+    return out
+
+
+def offline_track(walk: WalkInput, estimates: Sequence[Estimate], config: FusedConfig, walls: Walls,
+                  fallback: np.ndarray, smoother: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The whole-walk smoother's positions (n, 3) and radii: ``fallback`` (and NaN radii) where the
+    motion is unusable or a scan has no answer; z from ``fallback``."""
+    from dungeon.tracking.fused import FusedTracker
+
+    pos = np.array(fallback, dtype=float, copy=True)
+    radius = np.full(len(pos), np.nan)
+    steps = walk_steps(walk.motions, config)
+    floors = [int(e.floor) for e in estimates if e.known]
+    floor = max(set(floors), key=floors.count) if floors else -1
+    if steps.usable and len(pos):
+        track = smooth_walk(walk.times, estimates, steps, FusedTracker(config, walls).walls_for(floor), config,
+                            smoother)
+        ok = track.answered
+        pos[ok, :2] = track.positions[ok]
+        radius[ok] = track.radius_m[ok]
+    return pos, radius
 
 
 def _lag_targets(times: np.ndarray, lag_s: float) -> np.ndarray:
@@ -279,7 +316,7 @@ def replay_ms_floor(folder: str | Path, config: ReplayConfig | None = None, *, p
         if not len(walk.times):
             continue
         estimates = [loc.predict_one(scan) for scan in walk.scans]  # one by one, as the service
-        out.append(replay_walk(walk, estimates, tracker_cfg, walls, cfg.smoother_lag_s))
+        out.append(replay_walk(walk, estimates, tracker_cfg, walls, cfg.smoother_lag_s, cfg.smoother))
     say("replaying walks", len(tests), len(tests))
     return ReplayResult(folder.name, out, len(train), calib, walls.source if walls is not None else "", cfg)
 

@@ -1,0 +1,184 @@
+"""Offline placement of a whole walk: a two-filter particle smoother over PDR steps, fixes and walls.
+
+Once a walk is finished its past and its future are both known. :func:`smooth_walk` runs the
+particle filter of :mod:`dungeon.tracking.particles` (the same settings, walls and calibration as the
+causal tracker) twice over the walk's steps and fixes:
+
+- **forward**, in time order: at each scan the particles hold p(x_i | fixes 1..i);
+- **backward**, on the time-reversed walk (steps in reverse order, each turned by 180 deg, at
+  mirrored times): the particles hold p(x_i | fixes i..n).
+
+At each scan the two clouds are joined by the two-filter formula p(x_i | all fixes) ~
+p(x_i | 1..i) p(x_i | i..n) / p(fix_i | x_i): every forward particle is weighted by a Gaussian kernel
+density (bandwidth ``bandwidth_m``) of the backward cloud at its position, and every backward
+particle by the forward cloud's, each divided by the fix's likelihood (counted once, not twice),
+and the two weighted clouds are pooled half and half (:func:`dungeon.tracking.kernels.two_filter_weights`).
+Where one pass has no particles yet (before its first fix) the other answers alone.
+
+The answer per scan is the pooled cloud's weighted mean, and its uncertainty the radius of the
+``uncertainty_quantile`` circle of the cloud's covariance (as the tracker's), times
+``radius_scale`` (chosen on database walks so that the 68 % radius covers ~68 % of the scans;
+:class:`SmootherConfig`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from dungeon.config import Config, setting
+from dungeon.localize.base import Estimate
+from dungeon.tracking.fused import FusedConfig
+from dungeon.tracking.kernels import two_filter_weights
+from dungeon.tracking.motion import SensorBatch, Steps, wrap
+from dungeon.tracking.particles import ParticleFilter
+from dungeon.tracking.pdr import Pdr
+from dungeon.tracking.walls import WallMap
+
+
+@dataclass(frozen=True)
+class SmootherConfig(Config):
+    """The whole-walk smoother (offline placement of a walk)."""
+
+    bandwidth_m: float = setting(1.0, help="kernel bandwidth (m) with which one pass's particles weight the "
+                                 "other's", gt=0)
+    radius_scale: float = setting(1.0, help="factor on the smoothed cloud's radius so that the 68 % radius "
+                                  "covers ~68 % of the scans (chosen on database walks)", gt=0)
+    min_radius_m: float = setting(0.5, help="smallest uncertainty radius (m) reported", ge=0)
+
+
+@dataclass(frozen=True)
+class SmoothedTrack:
+    """Per scan: the smoothed (x, y), its calibrated radius (m), and which passes answered
+    (``both``, ``forward``, ``backward`` or ``none``: NaN position)."""
+
+    positions: np.ndarray  # (n, 2)
+    radius_m: np.ndarray  # (n,)
+    sources: list[str]
+
+    @property
+    def answered(self) -> np.ndarray:
+        """Scans with a position."""
+        return np.isfinite(self.positions[:, 0])
+
+
+@dataclass(frozen=True)
+class WalkSteps:
+    """A whole walk's PDR steps, and whether the motion was usable and its heading absolute."""
+
+    steps: Steps
+    usable: bool
+    absolute: bool
+    reason: str = ""
+
+
+def walk_steps(motions: Sequence[SensorBatch | None], config: FusedConfig) -> WalkSteps:
+    """PDR over a walk's motion batches in order (the same steps however the samples are cut)."""
+    pdr = Pdr(config.pdr)
+    steps, usable, absolute, reason, seen = Steps.empty(), False, True, "no motion samples", False
+    for m in motions:
+        if m is None or m.is_empty:
+            continue
+        out = pdr.process(m)
+        seen = True
+        if len(out.steps):
+            steps = steps.concat(out.steps)
+        if out.usable:
+            usable, absolute, reason = True, out.absolute, ""
+        elif not usable:
+            reason = out.reason
+    if not seen:
+        reason = "no motion samples"
+    return WalkSteps(steps, usable, absolute, reason)
+
+
+def smooth_walk(times: np.ndarray, estimates: Sequence[Estimate], steps: WalkSteps,
+                walls: WallMap | None, tracker: FusedConfig | None = None,
+                config: SmootherConfig | None = None) -> SmoothedTrack:
+    """The two-filter smoothed positions of one walk's scans (see the module docstring); ``tracker``:
+    the (calibrated) tracker settings whose particle filter runs both ways."""
+    cfg = config or SmootherConfig()
+    tracker = tracker or FusedConfig()
+    times = np.asarray(times, dtype=float)
+    n = len(times)
+    fwd = _run_pass(times, estimates, steps.steps, walls, tracker, steps.absolute)
+    if n:
+        t_end = float(times[-1])
+        st = steps.steps
+        rev_steps = Steps(t_end - st.times[::-1], wrap(st.headings[::-1] + math.pi), st.lengths[::-1].copy())
+        bwd = _run_pass(t_end - times[::-1], list(estimates)[::-1], rev_steps, walls, tracker,
+                        steps.absolute)[::-1]
+    else:
+        bwd = []
+    quantile = tracker.kalman.uncertainty_quantile
+    sigma_per_radius = 1.0 / math.sqrt(-2.0 * math.log(1.0 - quantile))
+    pc = tracker.particles
+    out_xy = np.full((n, 2), np.nan)
+    out_r = np.full(n, np.nan)
+    sources = []
+    for i in range(n):
+        f, b = fwd[i], bwd[i]
+        if f is None and b is None:
+            sources.append("none")
+            continue
+        if f is not None and b is not None:
+            fix = _fix_of(estimates[i], tracker)
+            fx, fy, fsig = fix if fix is not None else (0.0, 0.0, 0.0)
+            wf, wb = two_filter_weights(f[0], f[1], b[0], b[1], cfg.bandwidth_m, fx, fy,
+                                        fsig * sigma_per_radius * pc.fix_inflation, pc.outlier_prob,
+                                        pc.outlier_radius_m)
+            xy = np.concatenate([f[0], b[0]], axis=1)
+            w = np.concatenate([wf, wb])
+            sources.append("both")
+        else:
+            xy, w = f if f is not None else b
+            sources.append("forward" if f is not None else "backward")
+        w = w / w.sum()
+        mean = xy @ w
+        d = xy - mean[:, None]
+        cov = (d * w) @ d.T
+        (a, c2), (_, c) = cov.tolist()
+        lam = 0.5 * (a + c) + math.hypot(0.5 * (a - c), c2)
+        out_xy[i] = mean
+        out_r[i] = max(math.sqrt(max(lam, 0.0)) / sigma_per_radius * cfg.radius_scale, cfg.min_radius_m)
+    return SmoothedTrack(out_xy, out_r, sources)
+
+
+def _fix_of(est: Estimate, config: FusedConfig) -> tuple[float, float, float] | None:
+    """A fix's (x, y, radius) as the tracker takes it (None: no fix)."""
+    if not est.known:
+        return None
+    x, y = (float(v) for v in est.position[:2])
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return None
+    k = config.kalman
+    u = float(est.uncertainty_m)
+    if not math.isfinite(u) or u <= 0:
+        u = k.default_uncertainty_m
+    return x, y, max(u, k.min_uncertainty_m)
+
+
+def _run_pass(times: np.ndarray, estimates: Sequence[Estimate], steps: Steps, walls: WallMap | None,
+              config: FusedConfig, absolute: bool) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """One particle-filter pass: per scan the particles' (2, N) positions and weights after its fix
+    (None before the first fix)."""
+    pf = ParticleFilter(config.particles, walls, seed=config.seed,
+                        uncertainty_quantile=config.kalman.uncertainty_quantile, absolute_heading=absolute)
+    pending = steps
+    out: list[tuple[np.ndarray, np.ndarray] | None] = []
+    for t, est in zip(times.tolist(), estimates):
+        apply, pending = pending.split(t)
+        if pf.initialised:
+            pf.predict(apply, t)
+        fix = _fix_of(est, config)
+        if fix is not None:
+            x, y, r = fix
+            if pf.initialised:
+                pf.update(t, np.array([x, y]), r)
+            else:
+                pf.initialise(t, np.array([x, y]), r * pf.sigma_per_radius)
+        out.append((pf.p[:2].copy(), pf.w.copy()) if pf.initialised else None)
+    return out
