@@ -6,7 +6,8 @@
   or open3d (the service must start without the LiDAR stack);
 - no library module (everything but ``dungeon.cli``) imports ``dungeon.cli``, rich or typer, and none
   but the service itself imports ``dungeon.service`` (workflows included: the service calls them);
-- no import cycle between modules (``if TYPE_CHECKING:`` imports do not run, so they do not count);
+- no import cycle between modules, type-only ones included (an ``if TYPE_CHECKING:`` import does not
+  run, but it still ties the two modules together: what both need belongs in a third module);
 - no module over 600 lines.
 """
 
@@ -139,7 +140,7 @@ def _cycles() -> list[list[str]]:
     """Strongly connected components (size > 1, or a self-import) of the module import graph."""
     graph: dict[str, set[str]] = {m: set() for m in MODULES}
     for imp in IMPORTS:
-        if not imp.type_only and imp.target in MODULES and imp.target != imp.source:
+        if imp.target in MODULES and imp.target != imp.source:
             graph[imp.source].add(imp.target)
     index: dict[str, int] = {}
     low: dict[str, int] = {}
@@ -192,20 +193,20 @@ def test_no_import_cycles():
     detail = []
     for comp in cycles:
         members = set(comp)
-        edges = sorted({imp.where() for imp in IMPORTS if imp.source in members and imp.target in members
-                        and not imp.type_only and imp.target != imp.source})
+        edges = sorted({imp.where() + (" (type-only)" if imp.type_only else "") for imp in IMPORTS
+                        if imp.source in members and imp.target in members and imp.target != imp.source})
         detail.append(" <-> ".join(comp) + "\n    " + "\n    ".join(edges))
     assert not cycles, "import cycles:\n" + "\n".join(detail)
 
 
 def test_the_cycle_finder_finds_a_cycle(monkeypatch):
-    """The checker itself: a two-module cycle built by hand is reported."""
+    """The checker itself: a cycle built by hand is reported, its type-only edge (c -> a) included."""
     fake = {"dungeon.a": Path("a.py"), "dungeon.b": Path("b.py"), "dungeon.c": Path("c.py")}
     monkeypatch.setattr(__import__(__name__, fromlist=["x"]), "MODULES", fake)
     monkeypatch.setattr(__import__(__name__, fromlist=["x"]), "IMPORTS", [
         Import("dungeon.a", "dungeon.b", 1, False), Import("dungeon.b", "dungeon.a", 5, False),
         Import("dungeon.b", "dungeon.c", 6, False), Import("dungeon.c", "dungeon.a", 2, True)])
-    assert _cycles() == [["dungeon.a", "dungeon.b"]]
+    assert _cycles() == [["dungeon.a", "dungeon.b", "dungeon.c"]]
 
 
 def test_no_module_over_600_lines():

@@ -24,16 +24,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable
 
 import numpy as np
 
 from dungeon.errors import AlignmentError
+from dungeon.mapping.alignparams import AlignParams
 from dungeon.mapping.rigid import apply, transform_error, yaw_transform
 from dungeon.types import FingerprintTable
-
-if TYPE_CHECKING:  # pragma: no cover
-    from dungeon.mapping.align import AlignParams
 
 __all__ = ["Hypothesis", "WifiEvidence", "choose", "pick_by_wifi", "refusal", "rigid_2d", "wifi_agreement",
            "wifi_estimates", "wifi_residual", "wifi_seed"]
