@@ -1,4 +1,4 @@
-"""CLI command: ``dungeon map RECORDING_DIR --out MAPDIR`` (LiDAR mapping of one MultiScan recording)."""
+"""CLI command: ``dungeon map RECORDING_DIR --out MAPDIR`` (LiDAR mapping of one recording, any app)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def register(app: typer.Typer) -> None:
     @app.command("map")
     @with_settings
     def map_cmd(
-        recording: Path = typer.Argument(..., help="MultiScan recording folder."),
+        recording: Path = typer.Argument(..., help="LiDAR recording folder: MultiScan, or a 3D Scanner App 'All Data' export."),
         out_dir: Path = typer.Option(..., "--out", help="Map folder to write (created if missing)."),
         settings: dict = Settings(MapConfig, {
             "fragment.window_s": "--window", "fragment.step_s": "--step", "fragment.frame_dt_s": "--frame-dt",

@@ -9,7 +9,7 @@ import numpy as np
 from dungeon.types import FingerprintTable, RssiMatrix
 
 if TYPE_CHECKING:
-    from dungeon.recordings.multiscan import MultiScanRecording
+    from dungeon.recordings.lidar import LidarRecording
     from dungeon.recordings.wifi_csv import WifiCapture
     from dungeon.survey.assemble import Survey
 
@@ -46,7 +46,7 @@ def table_from_scans(
 dense_table = table_from_scans
 
 
-def build_from_recordings(wifi: "WifiCapture", recording: "MultiScanRecording", **options: object) -> "Survey":
+def build_from_recordings(wifi: "WifiCapture", recording: "LidarRecording", **options: object) -> "Survey":
     """Assemble a survey (see :func:`dungeon.survey.assemble.assemble`) from parsed recordings."""
     from dungeon.survey.assemble import SurveyOptions, assemble
 

@@ -1,4 +1,4 @@
-"""A MultiScan recording -> drift-corrected trajectory, site cloud and floor plan (``dungeon map``).
+"""A LiDAR recording (any app) -> drift-corrected trajectory, site cloud and floor plan (``dungeon map``).
 
 Stages, each leaving its artifact in the map folder: frame cache (streamed, subsampled,
 confidence-filtered) -> TSDF fragments over sliding windows (parallel) -> loop candidates
@@ -268,8 +268,10 @@ def _map(source: Any, out: Path, cfg: MapConfig, progress: Progress | None, inpu
     corr = tj.corrections(refs, graph.poses)
     corrected = tj.apply(smooth, times_all, spans, corr)
     tj.write_jsonl(out / "trajectory.jsonl", times_all, corrected[:, :3, 3])
+    uptime = getattr(source, "uptime_ns", None)  # the device clock: pairs a map with a recording placed later
     _save_npz(out / "poses.npz", times_ns=times_all, camera_to_world=corrected, reported=raw_poses,
-              repaired=smooth, fragment_spans_ns=np.asarray(spans, np.int64), corrections=corr)
+              repaired=smooth, fragment_spans_ns=np.asarray(spans, np.int64), corrections=corr,
+              **({} if uptime is None else {"uptime_ns": np.asarray(uptime, np.int64)}))
     timings["trajectory_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -321,13 +323,13 @@ def _bridge_json(bd: Bridge | None) -> dict | None:
 
 def map_recording(folder: str | Path, out: str | Path, config: MapConfig | None = None,
                   progress: Progress | None = None) -> MapResult:
-    """Map one MultiScan recording folder into ``out`` (see module doc)."""
-    from dungeon.recordings.base import get_reader
+    """Map one LiDAR recording folder (any app the readers know) into ``out`` (see module doc)."""
+    from dungeon.recordings.lidar import read_lidar
 
     folder = Path(folder)
     if not folder.exists():
         raise NotFoundError("recording folder does not exist", path=folder)
-    rec = get_reader("multiscan").read(folder)
+    rec = read_lidar(folder)
     return map_source(rec, Path(out), config, progress, inputs=input_hashes(folder))
 
 

@@ -8,7 +8,7 @@ self-contained and ``dungeon align`` needs nothing but the data dir:
   :func:`dungeon.types.arkit_to_site`), ``meta.frame = "own"``.
 
 A survey without a cloud asset gets one from, in order: ``meta["map_dir"]/cloud.ply`` (a
-``dungeon map`` output, ARKit frame), else its MultiScan source folder (``survey_sources``),
+``dungeon map`` output, ARKit frame), else its LiDAR recording folder (any app, ``lidar_source``),
 mapped with :func:`dungeon.mapping.pipeline.map_recording` (``builder="map"``, drift-corrected)
 or back-projected with the recorded poses by :func:`dungeon.mapping.quickcloud.cloud_from_recording`
 (``builder="quick"``). The site cloud is the reference survey's cloud (the first survey in the
@@ -49,11 +49,10 @@ def _asset_points(store: "SiteStore", name: str) -> np.ndarray | None:
     return qc.read_ply(data)
 
 
-def multiscan_source(survey: dict) -> Path | None:
-    """The MultiScan recording folder among a survey's sources, if any still exists."""
-    from dungeon.recordings.base import get_reader
+def lidar_source(survey: dict) -> Path | None:
+    """The LiDAR recording folder (any app) among a survey's sources, if any still exists."""
+    from dungeon.recordings.lidar import guess_lidar_format
 
-    reader = get_reader("multiscan")
     paths = [s["path"] for s in survey.get("sources", [])]
     if (survey.get("meta") or {}).get("multiscan"):
         paths.insert(0, survey["meta"]["multiscan"])
@@ -61,8 +60,8 @@ def multiscan_source(survey: dict) -> Path | None:
         p = Path(path)
         if p.exists() and (p.is_dir() or p.suffix == ".jsonl"):
             try:
-                if reader.sniff(p):
-                    return p
+                guess_lidar_format(p)
+                return p
             except Exception:  # noqa: BLE001 - a source that is not a recording
                 continue
     return None
@@ -88,11 +87,11 @@ def survey_cloud(
         pts = arkit_to_site(qc.read_ply(Path(map_dir) / "cloud.ply"))
         source = {"from": "map_dir", "map_dir": str(map_dir)}
     else:
-        folder = multiscan_source(s)
+        folder = lidar_source(s)
         if folder is None:
             raise NotFoundError(
                 f"survey {survey_id} has no point cloud: no {name} asset, no meta.map_dir with cloud.ply and no "
-                "MultiScan recording among its sources (run `dungeon map` and record its folder)", field="survey")
+                "LiDAR recording among its sources (run `dungeon map` and record its folder)", field="survey")
         if builder == "map":
             from dungeon.mapping.pipeline import map_recording
 
@@ -105,11 +104,11 @@ def survey_cloud(
             store.update_survey(survey_id, meta=meta)
             source = {"from": "map_recording", "map_dir": str(res.out)}
         else:
-            from dungeon.recordings.base import get_reader
+            from dungeon.recordings.lidar import read_lidar
 
             if progress:
                 progress(f"back-projecting survey {survey_id} depth ({folder.name})")
-            rec = get_reader("multiscan").read(folder)
+            rec = read_lidar(folder)
             pts = arkit_to_site(qc.cloud_from_recording(rec, stride=stride, voxel=voxel))
             source = {"from": "quickcloud", "recording": str(folder), "stride": stride}
     store.put_asset(name, qc.ply_bytes(pts), "application/x-ply",
@@ -128,7 +127,7 @@ def reference_survey(store: "SiteStore") -> dict:
         except NotFoundError:
             has_asset = False
         md = (s.get("meta") or {}).get("map_dir")
-        if has_asset or (md and (Path(md) / "cloud.ply").is_file()) or multiscan_source(s) is not None:
+        if has_asset or (md and (Path(md) / "cloud.ply").is_file()) or lidar_source(s) is not None:
             return s
     raise NotFoundError(
         f"site {store.site!r} has no cloud: no {SITE_CLOUD} asset and no site-frame survey with a recording",
@@ -191,12 +190,12 @@ def survey_trajectory(store: "SiteStore", survey_id: int) -> tuple[Any, str] | N
             return corrected_trajectory(map_dir), "map_dir"
         except NotFoundError:
             pass
-    folder = multiscan_source(s)
+    folder = lidar_source(s)
     if folder is None:
         return None
-    from dungeon.recordings.base import get_reader
+    from dungeon.recordings.lidar import read_lidar
 
-    return get_reader("multiscan").read(folder).trajectory, "recording"
+    return read_lidar(folder).trajectory, "recording"
 
 
 def store_trajectory(store: "SiteStore", survey_id: int, transform: np.ndarray, every_s: float = 0.2) -> str | None:

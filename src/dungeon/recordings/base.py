@@ -19,6 +19,7 @@ from dungeon.types import FingerprintTable
 FORMATS: dict[str, str] = {
     "wifi-csv": "dungeon.recordings.wifi_csv:WifiCsvReader",
     "multiscan": "dungeon.recordings.multiscan:MultiScanReader",
+    "3dscannerapp": "dungeon.recordings.scanner3d:Scanner3dReader",
     "trajectory-jsonl": "dungeon.recordings.dungeon_files:TrajectoryJsonlReader",
     "dungeon-csv": "dungeon.recordings.dungeon_files:DungeonCsvReader",
     "ms-trace": "dungeon.recordings.ms_trace:MsTraceReader",

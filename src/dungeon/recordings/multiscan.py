@@ -22,12 +22,11 @@ import numpy as np
 
 from dungeon.errors import InputError
 from dungeon.recordings.base import iter_json_lines
-from dungeon.types import Trajectory
+from dungeon.recordings.lidar import LidarRecording, check_rigid, rigid_mask, scale_intrinsics
 
 RECORDING_ID_RE = re.compile(r"^(\d{8}T\d{6})([+-]\d{4})_([0-9A-Fa-f-]+)$")
 DEFAULT_DEPTH_SHAPE = (192, 256)
 DEFAULT_COLOR_SHAPE = (1440, 1920)
-RIGID_TOL = 2e-3
 CHUNK = 1 << 20
 
 try:  # ISA-L's inflate gives the same bytes about twice as fast as zlib's (isal is a dependency)
@@ -43,22 +42,6 @@ def parse_recording_id(rec_id: str) -> tuple[float, str] | None:
         return None
     start = datetime.strptime(m.group(1) + m.group(2), "%Y%m%dT%H%M%S%z")
     return start.timestamp(), m.group(3)
-
-
-def check_rigid(m: np.ndarray, *, path: Path, line: int) -> None:
-    """Raise InputError unless ``m`` is a finite rigid 4x4 transform (rotation + translation)."""
-    if not np.all(np.isfinite(m)):
-        raise InputError("transform has NaN or infinite values: expected 16 finite floats", path=path, line=line, field="transform")
-    if not np.allclose(m[3], [0, 0, 0, 1], atol=RIGID_TOL):
-        raise InputError(f"transform bottom row is {m[3].round(4).tolist()}: expected [0, 0, 0, 1]", path=path, line=line, field="transform")
-    r = m[:3, :3]
-    err = float(np.abs(r.T @ r - np.eye(3)).max())
-    det = float(np.linalg.det(r))
-    if err > RIGID_TOL or abs(det - 1) > RIGID_TOL:
-        raise InputError(
-            f"transform is not rigid (|R^T R - I| = {err:.3g}, det R = {det:.4f}): expected a rotation and a translation",
-            path=path, line=line, field="transform",
-        )
 
 
 def estimate_subsecond(uptime_ns: np.ndarray, unix_s: np.ndarray) -> dict:
@@ -88,68 +71,27 @@ def estimate_subsecond(uptime_ns: np.ndarray, unix_s: np.ndarray) -> dict:
     }
 
 
-def _rigid_mask(m: np.ndarray) -> np.ndarray:
-    """Per transform (N, 4, 4): finite, bottom row [0, 0, 0, 1], orthonormal rotation with det +1."""
-    with np.errstate(invalid="ignore"):
-        finite = np.all(np.isfinite(m.reshape(len(m), -1)), axis=1)
-        mm = np.where(finite[:, None, None], m, 0.0)
-        r = mm[:, :3, :3]
-        orth = np.abs(np.einsum("nji,njk->nik", r, r) - np.eye(3)).max(axis=(1, 2)) <= RIGID_TOL
-        det = np.abs(np.linalg.det(r) - 1) <= RIGID_TOL
-        bottom = np.all(np.abs(mm[:, 3] - [0, 0, 0, 1]) <= RIGID_TOL, axis=1)
-    return finite & orth & det & bottom
-
-
 @dataclass
-class MultiScanRecording:
-    """One MultiScan recording: metadata, per-frame poses and times, and lazy depth frames."""
+class MultiScanRecording(LidarRecording):
+    """One MultiScan recording: a :class:`LidarRecording` plus its metadata and raw DEFLATE streams."""
 
-    id: str
-    folder: Path
-    metadata: dict
-    device: str
-    uptime_ns: np.ndarray
-    times_ns: np.ndarray
-    camera_to_world: np.ndarray
-    intrinsics_color_per_frame: np.ndarray
-    intrinsics_depth_per_frame: np.ndarray
-    depth_shape: tuple[int, int]
-    color_shape: tuple[int, int]
-    clock_info: dict
-    jsonl_path: Path
+    metadata: dict = field(default_factory=dict)
+    intrinsics_color_per_frame: np.ndarray | None = None
+    color_shape: tuple[int, int] = DEFAULT_COLOR_SHAPE
     depth_path: Path | None = None
     confidence_path: Path | None = None
     depth_scale: float = 1.0
     euler_angles: np.ndarray | None = None
-    warnings: list[str] = field(default_factory=list)
-
-    def __len__(self) -> int:
-        return len(self.times_ns)
 
     @property
-    def trajectory(self) -> Trajectory:
-        """Camera positions (transform[12:15]) and rotations in the recording's ARKit frame."""
-        return Trajectory(
-            times_ns=self.times_ns.copy(),
-            positions=self.camera_to_world[:, :3, 3].copy(),
-            rotations=self.camera_to_world[:, :3, :3].copy(),
-            frame="arkit",
-        )
+    def jsonl_path(self) -> Path:
+        """The camera records (``<id>.jsonl``)."""
+        return self.source_path
 
     @property
-    def depth_intrinsics(self) -> np.ndarray:
-        """Median depth-image intrinsics (3x3) scaled to the depth resolution."""
-        return np.median(self.intrinsics_depth_per_frame, axis=0)
-
-    @property
-    def start_utc(self) -> float:
-        """UTC seconds of the first frame."""
-        return float(self.times_ns[0]) * 1e-9
-
-    @property
-    def end_utc(self) -> float:
-        """UTC seconds of the last frame."""
-        return float(self.times_ns[-1]) * 1e-9
+    def has_depth(self) -> bool:
+        """Whether the folder holds ``<id>.depth.zlib``."""
+        return self.depth_path is not None
 
     def _stream(self, path: Path, frame_bytes: int, what: str) -> Iterator[bytes]:
         """Frames of one raw DEFLATE stream, decoded incrementally; raises on a partial frame."""
@@ -308,11 +250,7 @@ class MultiScanReader:
             warnings.append("no timestamp_unix and no recording id: times are seconds since the first frame")
         times = (uptime - uptime[0]) + base_ns
         clock["first_frame_utc"] = base_ns * 1e-9
-        sx = depth_shape[1] / color_shape[1]
-        sy = depth_shape[0] / color_shape[0]
-        intr_depth = intr.copy()
-        intr_depth[:, 0, :] *= sx
-        intr_depth[:, 1, :] *= sy
+        intr_depth = scale_intrinsics(intr, depth_shape, color_shape)
         dev = meta.get("device") or {}
         device = " ".join(str(v) for v in (dev.get("type"), dev.get("id")) if v) or (parsed[1] if parsed else "")
         for sid, s in streams.items():
@@ -320,9 +258,9 @@ class MultiScanReader:
             if sid in ("camera_info_color_back_1",) and isinstance(k, int) and k != n:
                 warnings.append(f"metadata says {k} camera records, the .jsonl has {n}")
         return MultiScanRecording(
-            id=rid, folder=folder, metadata=meta, device=device, uptime_ns=uptime, times_ns=times,
+            id=rid, folder=folder, app=self.name, metadata=meta, device=device, uptime_ns=uptime, times_ns=times,
             camera_to_world=transforms, intrinsics_color_per_frame=intr, intrinsics_depth_per_frame=intr_depth,
-            depth_shape=depth_shape, color_shape=color_shape, clock_info=clock, jsonl_path=jsonl,
+            depth_shape=depth_shape, color_shape=color_shape, clock_info=clock, source_path=jsonl,
             depth_path=depth_path, confidence_path=conf_path, depth_scale=scales[unit], euler_angles=euler,
             warnings=warnings,
         )
@@ -402,7 +340,7 @@ def _read_camera_records(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.
     if unix and len(unix) != len(uptime):
         raise InputError("timestamp_unix present on some lines only", path=path, field="timestamp_unix")
     transforms = np.asarray(tf, dtype=np.float64).reshape(-1, 4, 4).transpose(0, 2, 1).copy()  # column-major
-    bad = ~_rigid_mask(transforms)
+    bad = ~rigid_mask(transforms)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         check_rigid(transforms[i], path=path, line=lines[i])

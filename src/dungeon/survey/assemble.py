@@ -15,7 +15,7 @@ import numpy as np
 
 from dungeon.config import Config, setting
 from dungeon.errors import InputError
-from dungeon.recordings.multiscan import MultiScanRecording
+from dungeon.recordings.lidar import LidarRecording
 from dungeon.recordings.wifi_csv import WifiCapture
 from dungeon.survey.baseline import _stats, exact_second_join
 from dungeon.survey.clock import ClockEstimate, check_overlap, estimate_offset
@@ -50,7 +50,7 @@ class Survey:
     end_utc: float = float("nan")
 
 
-def assemble(capture: WifiCapture, rec: MultiScanRecording, options: SurveyOptions | None = None) -> Survey:
+def assemble(capture: WifiCapture, rec: LidarRecording, options: SurveyOptions | None = None) -> Survey:
     """Pair the capture's fresh scans with the recording's camera positions."""
     o = options or SurveyOptions()
     traj = rec.trajectory

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from dungeon.recordings.multiscan import MultiScanRecording
+from dungeon.recordings.lidar import LidarRecording
 from dungeon.recordings.wifi_csv import WifiCapture
 from dungeon.survey.pairing import interpolate
 
 
-def exact_second_join(capture: WifiCapture, rec: MultiScanRecording, *, offset_s: float = 0.0) -> dict:
+def exact_second_join(capture: WifiCapture, rec: LidarRecording, *, offset_s: float = 0.0) -> dict:
     """Rows the original join would produce and how far (s, m) each is from its readings' time."""
     sub = float(rec.clock_info.get("subsecond_offset_s", 0.0) or 0.0)
     orig_s = rec.times_ns.astype(np.float64) * 1e-9 - sub  # the original's anchoring

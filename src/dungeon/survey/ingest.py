@@ -17,6 +17,7 @@ import numpy as np
 from dungeon.errors import ConfigError, ConflictError, InputError
 from dungeon.fingerprints.store import SiteStore, open_site_for_write, site_path
 from dungeon.recordings.base import FORMATS, get_reader
+from dungeon.recordings.lidar import read_lidar
 from dungeon.survey.assemble import Survey, SurveyOptions, assemble
 from dungeon.survey.clock import ClockEstimate
 from dungeon.types import FingerprintTable, Trajectory
@@ -267,7 +268,7 @@ def prepare_survey(
     positions replace the reported ARKit poses for the fingerprints.
     """
     cap = get_reader("wifi-csv").read(Path(wifi), tz=tz)
-    rec = get_reader("multiscan").read(Path(multiscan))
+    rec = read_lidar(Path(multiscan))
     traj_info = None
     if trajectory is not None:
         traj, file, map_dir = load_trajectory(trajectory)
@@ -275,9 +276,9 @@ def prepare_survey(
         traj_info["map_dir"] = None if map_dir is None else str(map_dir.resolve())
     if rec.clock_info.get("method") == "unanchored":
         raise InputError("camera records have no timestamp_unix and the folder name is not a recording id: "
-                         "cannot put the camera on UTC", path=rec.jsonl_path, field="timestamp_unix")
+                         "cannot put the camera on UTC", path=rec.source_path, field="timestamp_unix")
     frames: dict = {}
-    if check_depth and rec.depth_path is not None:
+    if check_depth and rec.has_depth:
         cb = (lambda what, n: progress(f"checking {what} stream", n, len(rec))) if progress else None
         frames = rec.count_frames(cb)
     survey = assemble(cap, rec, options)
