@@ -101,6 +101,32 @@ async def test_sites_info_and_rendered_floorplan(data_dir, site):
         u, v, _ = m @ [x, y, 1]
         assert 0 <= u < im.shape[1] and 0 <= v < im.shape[0]
         assert im[int(v), int(u)] < 200
+    # the stand-in says why the site has no plan and which command makes one
+    for f in ("0", "1"):
+        why = info["floorplans"][f]["missing"]
+        assert why.startswith("No floor plan") and "imported fingerprint tables" in why
+        assert "dungeon map REC --out maps/demo" in why and "--map maps/demo" in why
+
+
+async def test_fingerprints_endpoint(data_dir, site):
+    async with client(data_dir) as c:
+        every = (await c.get("/api/v1/sites/demo/fingerprints")).json()
+        one = (await c.get("/api/v1/sites/demo/fingerprints?floor=1")).json()
+        none = await c.get("/api/v1/sites/nosuch/fingerprints")
+    assert every["version"] == 1 and len(every["points"]) == len(site)
+    assert [p["x"] for p in every["points"]] == pytest.approx(site.positions[:, 0].tolist(), abs=1e-3)
+    assert len(one["points"]) == int((site.floors == 1).sum()) > 0 and {p["floor"] for p in one["points"]} == {1}
+    assert none.status_code == 404
+
+
+def test_missing_reason_names_the_cause():
+    from dungeon.service.floorplan import missing_reason
+
+    ms = {"id": 1, "format": "multiscan+wifi-csv", "meta": {}}
+    assert "survey 1 (MultiScan) was ingested without a LiDAR map" in missing_reason("lab", [ms])
+    mapped = {**ms, "meta": {"map_dir": "/m"}}
+    assert "no plan was drawn from it" in missing_reason("lab", [mapped])
+    assert "imported fingerprint tables" in missing_reason("lab", [{"id": 1, "format": "uji", "meta": {}}])
 
 
 async def test_stored_floorplan_asset_is_used(data_dir, site):

@@ -28,6 +28,9 @@ def test_replay_moves_the_dot_to_the_end_of_the_walk(live_server, tmp_path):
         page.goto(f"{live_server}/map/?site=demo&speed=0&limit={limit}")
         page.wait_for_selector("body[data-ready='1']", timeout=20_000)
         assert page.locator("#floor option").count() == 2  # the floor selector offers both floors
+        # no plan of its own: the page says why and which command makes one
+        note = page.locator("#plannote")
+        assert note.is_visible() and "dungeon map" in note.text_content() and "--map" in note.text_content()
         page.click("#replay")
         page.wait_for_selector("body[data-replay='done']", timeout=60_000)
         dot = page.locator("#dot")

@@ -107,9 +107,10 @@ class SiteEngine:
                 except NotFoundError:
                     continue
                 return fp.from_asset(png, meta)
+            why = fp.missing_reason(self.site, st.surveys())
         pos = self.table.positions
         mask = self.table.floors == floor
-        return fp.render_positions(pos, pos[mask] if mask.any() else pos)
+        return fp.render_positions(pos, pos[mask] if mask.any() else pos, missing=why)
 
     def neighbour_position(self, fingerprint_id: int) -> list[float] | None:
         """Site-frame position [x, y, z] of a database fingerprint."""

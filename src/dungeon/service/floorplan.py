@@ -10,7 +10,9 @@ per-floor plan may be stored as ``floorplan-<floor>.png``.
 When a site has no floor plan, :func:`render_positions` draws one from the fingerprint positions so
 the page always has a map: a white canvas over the positions' extent plus a 3 m margin, a 1 m grid
 (5 m lines darker), and each fingerprint as a grey dot, north (+y) up, at up to 20 px/m with the
-longer side at most 1600 px. Its ``world_to_pixel`` is written the same way.
+longer side at most 1600 px. Its ``world_to_pixel`` is written the same way, and it says why the
+site has no plan of its own and which command makes one (:func:`missing_reason`), for the map page
+to show.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ class FloorPlan:
     height: int
     world_to_pixel: np.ndarray  # (3, 3)
     source: str  # 'asset' | 'rendered'
+    missing: str | None = None  # a rendered stand-in: why the site has no plan, and the command that makes one
 
     def to_pixel(self, xy: np.ndarray) -> np.ndarray:
         """Site (x, y) points (..., 2) to pixels (..., 2)."""
@@ -51,6 +54,7 @@ class FloorPlan:
             "world_to_pixel": self.world_to_pixel.tolist(),
             "px_per_m": round(scale_of(self.world_to_pixel), 6),
             "rotation_deg": round(rotation_of(self.world_to_pixel), 4),
+            "missing": self.missing,
         }
 
 
@@ -86,7 +90,25 @@ def render_transform(positions: np.ndarray, margin_m: float = 3.0, max_px: int =
     return m, max(w, 1), max(h, 1)
 
 
-def render_positions(all_positions: np.ndarray, floor_positions: np.ndarray | None = None) -> FloorPlan:
+def missing_reason(site: str, surveys: list[dict]) -> str:
+    """Why a site has no floor plan of its own, and the command that makes one (``surveys`` as
+    :meth:`SiteStore.surveys` lists them)."""
+    lidar = [s for s in surveys if "multiscan" in str(s.get("format", ""))]
+    make = (f"dungeon map REC --out maps/{site}, then dungeon ingest --site NEW --wifi CAPTURE.csv "
+            f"--multiscan REC --map maps/{site}")
+    if not lidar:
+        return (f"No floor plan: site {site!r} holds only imported fingerprint tables, which carry no walls. "
+                f"A LiDAR survey makes one: {make}.")
+    first = lidar[0]
+    if not (first.get("meta") or {}).get("map_dir"):
+        return (f"No floor plan: survey {first['id']} (MultiScan) was ingested without a LiDAR map, so its "
+                f"walls were never drawn. Map its recording and ingest it with the map: {make}.")
+    return (f"No floor plan: survey {first['id']} came with a LiDAR map, but no plan was drawn from it "
+            f"(ingest printed why). Re-run {make}.")
+
+
+def render_positions(all_positions: np.ndarray, floor_positions: np.ndarray | None = None,
+                     missing: str | None = None) -> FloorPlan:
     """A stand-in floor plan: grid + fingerprint dots (``floor_positions`` drawn; extent from all)."""
     from PIL import Image, ImageDraw
 
@@ -110,4 +132,4 @@ def render_positions(all_positions: np.ndarray, floor_positions: np.ndarray | No
             draw.ellipse([u - r, v - r, u + r, v + r], fill=(150, 150, 150))
     buf = io.BytesIO()
     img.save(buf, format="PNG", optimize=True)
-    return FloorPlan(buf.getvalue(), w, h, m, "rendered")
+    return FloorPlan(buf.getvalue(), w, h, m, "rendered", missing)

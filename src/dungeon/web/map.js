@@ -8,7 +8,7 @@
   const params = new URLSearchParams(location.search);
   const canvas = $("map"), ctx = canvas.getContext("2d");
   const state = {
-    site: null, info: null, floor: null, plans: {}, images: {},
+    site: null, info: null, floor: null, plans: {}, images: {}, points: [],
     track: [], raw: [], truth: [], last: null, stop: false, running: false,
   };
   $("token").value = params.get("token") || localStorage.getItem("dungeon-token") || "";
@@ -69,6 +69,11 @@
     ctx.drawImage(img, 0, 0);
     const lw = Math.max(1.5, img.width / 600);
     const onFloor = (q) => q.floor === null || q.floor === undefined || state.floor === null || q.floor === state.floor || q.floor < 0;
+    // the fingerprints of the served version (grey)
+    ctx.fillStyle = "rgba(110,110,110,0.75)";
+    for (const q of state.points.filter(onFloor)) {
+      const [u, v] = toPixel(p, q); ctx.beginPath(); ctx.arc(u, v, 1.3 * lw, 0, 2 * Math.PI); ctx.fill();
+    }
     // truth
     const truth = state.truth.filter(onFloor);
     if (truth.length > 1) {
@@ -134,18 +139,29 @@
     }
   }
 
+  function showPlanNote() {  // a site without a plan of its own says why, and which command makes one
+    const p = plan(), note = $("plannote");
+    const missing = p && p.source === "rendered" ? (p.missing || "No floor plan: this site has none of its own.") : "";
+    note.textContent = missing;
+    note.hidden = !missing;
+    document.body.dataset.plan = p ? p.source : "none";
+  }
+
   async function selectFloor(floor) {
     state.floor = floor;
     $("floor").value = String(floor);
+    showPlanNote();
     await loadFloorImage(floor);
     draw();
   }
 
   async function loadSite(site) {
     state.site = site;
-    state.images = {}; state.track = []; state.raw = []; state.truth = []; state.last = null;
+    state.images = {}; state.track = []; state.raw = []; state.truth = []; state.last = null; state.points = [];
     state.info = await api(`/sites/${encodeURIComponent(site)}`);
     state.plans = state.info.floorplans;
+    state.points = (await api(`/sites/${encodeURIComponent(site)}/fingerprints`)).points;
+    document.body.dataset.fingerprints = String(state.points.length);
     const floors = state.info.floors.length ? state.info.floors : [-1];
     $("floor").innerHTML = floors.map((f) => `<option value="${f}">${f < 0 ? "ground" : f}</option>`).join("");
     await selectFloor(floors[0]);
@@ -191,7 +207,7 @@
     await replay(w.scans);
   }
 
-  async function follow(sessionId) {  // show a session fed by another client (e.g. scripts/scan_nmcli.py)
+  async function follow(sessionId) {  // show a session fed by another client (e.g. `dungeon scan --follow`)
     let seen = 0;
     for (;;) {
       try {

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from typing import Optional
 
+import numpy as np
+
 from fastapi import Query, Request
 from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
@@ -61,6 +63,19 @@ def build(ctx: ServiceContext) -> ServiceRouter:
         """What the self-tuned localizer chose for this site and its internal error (loc15)."""
         report = getattr(loc, "report", None)
         return report() if callable(report) else {"chosen": [loc.describe()]}  # type: ignore[attr-defined]
+
+    @router.get("/sites/{site}/fingerprints")
+    async def fingerprints(site: str, request: Request,
+                           floor: Optional[int] = Query(None, ge=-(2**31), lt=2**31)) -> FastJSON:
+        """Where the served version's fingerprints are (site frame), on one floor or all: for the map page."""
+        e = await ctx.user_engine(request, site)
+        t = e.table
+        rows = np.arange(len(t)) if floor is None else np.flatnonzero(t.floors == floor)
+        rows = rows[np.all(np.isfinite(t.positions[rows]), axis=1)]
+        pts = np.round(t.positions[rows], 3)
+        return FastJSON({"site": site, "version": e.version, "floor": floor,
+                         "points": [{"x": float(x), "y": float(y), "z": float(z), "floor": int(f)}
+                                    for (x, y, z), f in zip(pts.tolist(), t.floors[rows].tolist())]})
 
     @router.get("/sites/{site}/floorplan.png", response_class=Response)
     async def floorplan(site: str, request: Request, floor: Optional[int] = Query(None, ge=-(2**31), lt=2**31)) -> Response:
