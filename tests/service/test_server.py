@@ -82,14 +82,3 @@ def test_real_server_upload_locate_publish_rollback(server, data_dir, shared_dat
 def test_serve_refuses_a_missing_data_dir(tmp_path):
     r = dungeon("serve", "--data-dir", str(tmp_path / "nope"), "--port", str(free_port()))
     assert r.returncode != 0 and "does not exist" in r.stderr and "Traceback" not in r.stderr
-
-
-def test_nmcli_scanner_parses_terse_output():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("scan_nmcli", Path(__file__).parents[2] / "scripts" / "scan_nmcli.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    text = "04\\:BD\\:88\\:1C\\:33\\:60:78:5180\nAA\\:BB\\:CC\\:DD\\:EE\\:FF:40:2412\n04\\:BD\\:88\\:1C\\:33\\:60:70:5180\nnoise\n"
-    assert mod.parse_nmcli(text) == [{"bssid": "04:bd:88:1c:33:60", "rssi": -61.0},
-                                     {"bssid": "aa:bb:cc:dd:ee:ff", "rssi": -80.0}]

@@ -23,7 +23,7 @@ from typer.core import TyperCommand, TyperGroup
 from dungeon.cli import common
 
 #: the command modules, in the order ``dungeon --help`` lists their commands
-MODULES = ("ingest", "evaluate", "simulate", "demo", "mapping", "align", "serve", "freshness", "replay", "report")
+MODULES = ("ingest", "evaluate", "simulate", "demo", "mapping", "align", "serve", "freshness", "replay", "report", "scan")
 
 
 @functools.lru_cache(maxsize=1)

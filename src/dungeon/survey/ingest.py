@@ -80,7 +80,7 @@ class SurveyIngest(ImportResult):
             "exact_second_join": self.exact_second_join, "warnings": self.warnings, "trajectory": self.trajectory}
 
 
-def _publish_after(store: SiteStore, survey_ids: Sequence[int], new_ids: np.ndarray, note: str) -> int:
+def publish_after(store: SiteStore, survey_ids: Sequence[int], new_ids: np.ndarray, note: str) -> int:
     """Publish a site-frame import: one survey merged into the site, else (or disjoint) current ∪ new."""
     from dungeon.fingerprints.merge import merge_survey
 
@@ -160,7 +160,7 @@ def import_table(
                     progress("storing", i + 1, len(groups))
             ids = np.concatenate(new_ids)
             note = f"import {fmt} {p.name}"
-            version = store.publish(ids, note) if first else _publish_after(store, survey_ids, ids, note)
+            version = store.publish(ids, note) if first else publish_after(store, survey_ids, ids, note)
     return TableImport(site, survey_ids, len(table), len(table.bssids), version, "site", format=fmt,
                        dropped=table.meta.get("dropped"), fresh_within_s=table.meta.get("fresh_within_s"))
 
