@@ -65,6 +65,9 @@ def evaluate(
     data_dir: Optional[Path] = DataDirOpt,
     tz: Optional[str] = typer.Option(None, "--tz", help="Timezone of local-time formats (dungeon-csv)."),
     backend: str = typer.Option("auto", "--backend", help="auto, sparse or brute (explicit configurations)."),
+    phone_refresh: bool = typer.Option(False, "--phone-refresh",
+                                       help="With --walks: the phone-refresh protocol (first 50 % of the walks the "
+                                            "map, next 30 % placed as phone-only walks, last 20 % the test)."),
     as_json: bool = JsonOpt,
 ) -> None:
     """Localize every row of TEST against TRAIN (or a site, or a floor of walks) and print Table 1.
@@ -86,6 +89,11 @@ def evaluate(
         raise ConfigError("--walks splits the floor itself: leave out --test", field="test")
     if walks is not None and fmt not in (None, "ms-trace"):
         raise ConfigError(f"--walks reads MS-format traces: --format {fmt!r} is not supported with it", field="format")
+    if phone_refresh:
+        if walks is None:
+            raise ConfigError("--phone-refresh needs --walks FLOOR_DIR", field="phone-refresh")
+        _phone_refresh(walks, as_json)
+        return
     if not (floor_height > 0):
         raise ConfigError(f"--floor-height {floor_height}: expected metres > 0", field="floor-height")
     loc = make_localizer(paper, k, fill, p, weights, transform, backend, metric)
@@ -137,6 +145,35 @@ def evaluate(
                       f"(plain 1-NN {t.get('internal_1nn_mean_m')} m)")
     if report is not None:
         console.print(f"report written to {report}")
+
+
+def _phone_refresh(walks: Path, as_json: bool) -> None:
+    """``--phone-refresh``: the protocol of :mod:`dungeon.evaluation.phone_refresh` on one floor."""
+    from dungeon.cli.common import ProgressCallback, progress_bars
+    from dungeon.evaluation.phone_refresh import run_phone_refresh
+
+    with progress_bars() as bars:
+        if as_json:
+            bars.stop()
+        result = run_phone_refresh(walks, progress=None if as_json else ProgressCallback(bars))
+    s = result.summary()
+    if as_json:
+        print_json(s)
+        return
+    from rich.table import Table
+
+    w = s["walks"]
+    t = Table(title=f"{walks} phone refresh: {w['map']} map, {w['phone']} phone, {w['test']} test walks",
+              caption=f"gain recovered {_f(s['gain_recovered'])}; refused walks: {s['refused'] or 'none'}")
+    t.add_column("test error against")
+    t.add_column("mean 2d", justify="right")
+    for key, label in (("base", "the map alone"), ("with_true", "map + phone walks at their true positions"),
+                       ("with_estimated", "map + phone walks placed by the smoother")):
+        t.add_row(label, _f(s[key]["mean_2d"]))
+    out.print(t)
+    p = s["placement"]
+    out.print(f"placement of {p['scans']} phone scans: smoothed {_f(p['mean_2d'])} m, per scan "
+              f"{_f(p['per_scan_mean_2d'])} m; 68 % radius covers {_f(p['coverage'])}; {p['joined']} joined")
 
 
 def _print_table(rows: list[dict], title: str) -> None:

@@ -512,22 +512,25 @@ def _wall_stops(first: np.ndarray, stop: np.ndarray, p: np.ndarray, w: np.ndarra
 
 
 def _two_filter_weights(fxy: np.ndarray, fw: np.ndarray, bxy: np.ndarray, bw: np.ndarray, h: float,
-                        fix_x: float, fix_y: float, fix_sigma: float, outlier_prob: float,
-                        outlier_radius: float) -> tuple[np.ndarray, np.ndarray]:
+                        h_offset: float, h_scale: float, fix_x: float, fix_y: float, fix_sigma: float,
+                        outlier_prob: float, outlier_radius: float) -> tuple[np.ndarray, np.ndarray]:
     """The two-filter smoother's weights (:func:`dungeon.tracking.smoother.smooth_walk`): each forward
-    particle (``fxy`` (2, n), weights ``fw``) times the backward cloud's Gaussian kernel density
-    (bandwidth ``h``) at it, and each backward particle times the forward cloud's, both divided by
+    particle (``fxy`` (4, n): x, y, heading offset, step scale; weights ``fw``) times the backward
+    cloud's Gaussian kernel density at it (bandwidths ``h`` m, ``h_offset`` rad on 2 (1 - cos) of the
+    offsets' difference, ``h_scale``; 0: that dimension left out), and each backward particle times the forward cloud's, both divided by
     the fix's likelihood (Gaussian of ``fix_sigma`` plus the uniform outlier; ``fix_sigma`` 0: no
     fix). Each set is normalised to 1/2 (a set whose products all vanish keeps its own weights)."""
     n, m = fw.shape[0], bw.shape[0]
     inv = -0.5 / (h * h)
+    inv_o = -1.0 / (h_offset * h_offset) if h_offset > 0 else 0.0
+    inv_s = -0.5 / (h_scale * h_scale) if h_scale > 0 else 0.0
     kf = np.zeros(n)
     kb = np.zeros(m)
     for i in range(n):
-        xi, yi = fxy[0, i], fxy[1, i]
+        xi, yi, oi, si = fxy[0, i], fxy[1, i], fxy[2, i], fxy[3, i]
         for j in range(m):
-            dx, dy = xi - bxy[0, j], yi - bxy[1, j]
-            k = math.exp((dx * dx + dy * dy) * inv)
+            dx, dy, ds = xi - bxy[0, j], yi - bxy[1, j], si - bxy[3, j]
+            k = math.exp((dx * dx + dy * dy) * inv + (1.0 - math.cos(oi - bxy[2, j])) * inv_o + ds * ds * inv_s)
             kf[i] += bw[j] * k
             kb[j] += fw[i] * k
     lik_out = outlier_prob / (math.pi * outlier_radius * outlier_radius)

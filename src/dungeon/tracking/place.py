@@ -27,6 +27,7 @@ from dungeon.localize.base import Estimate
 from dungeon.tracking.fused import FusedConfig, Walls, _walls_by_floor
 from dungeon.tracking.replay import WalkInput
 from dungeon.tracking.smoother import SmootherConfig, smooth_walk, walk_steps
+from dungeon.types import FingerprintTable, RssiMatrix
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,26 @@ class PlacedWalk:
     def placed(self) -> np.ndarray:
         """Scans with a position."""
         return np.isfinite(self.positions[:, 0])
+
+    def table(self) -> FingerprintTable:
+        """The placed scans as fingerprints at their estimated positions (row i: the i-th placed scan;
+        their radii are ``uncertainty_m[placed]``)."""
+        keep = np.flatnonzero(self.placed)
+        table = scans_table([self.scans[i] for i in keep.tolist()], self.positions[keep], self.times[keep],
+                            self.floor)
+        table.meta.update({"source": self.name, "estimated": True})
+        return table
+
+
+def scans_table(scans: Sequence[dict[str, float]], positions: np.ndarray, times: np.ndarray,
+                floor: int = -1) -> FingerprintTable:
+    """Scans (BSSID -> dBm) at ``positions`` (n, 3) as a fingerprint table (ids = row numbers)."""
+    bssids = list(dict.fromkeys(b for s in scans for b in s))
+    n = len(scans)
+    return FingerprintTable(bssids=bssids, readings=RssiMatrix.from_scans(scans, bssids),
+                            positions=np.asarray(positions, dtype=float), floors=np.full(n, floor, np.int64),
+                            buildings=np.full(n, -1, np.int64), times=np.asarray(times, dtype=float),
+                            ids=np.arange(n, dtype=np.int64))
 
 
 def place_walk(walk: WalkInput, localizer: Any, walls: Walls = None, config: PlaceConfig | None = None, *,

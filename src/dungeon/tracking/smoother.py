@@ -18,7 +18,9 @@ Where one pass has no particles yet (before its first fix) the other answers alo
 The answer per scan is the pooled cloud's weighted mean, and its uncertainty the radius of the
 ``uncertainty_quantile`` circle of the cloud's covariance (as the tracker's), times
 ``radius_scale`` (chosen on database walks so that the 68 % radius covers ~68 % of the scans;
-:class:`SmootherConfig`).
+:class:`SmootherConfig`), and at least ``consistency`` x the walk's median distance between its
+fixes and its smoothed positions (a walk whose fixes disagree with its motion and walls, e.g. one
+walked where the map has no fingerprints, is less sure as a whole).
 """
 
 from __future__ import annotations
@@ -45,9 +47,18 @@ class SmootherConfig(Config):
 
     bandwidth_m: float = setting(1.0, help="kernel bandwidth (m) with which one pass's particles weight the "
                                  "other's", gt=0)
+    bandwidth_offset_deg: float = setting(3.0, help="kernel bandwidth (deg) on the particles' heading offsets "
+                                          "(0: positions only)", ge=0)
+    bandwidth_scale: float = setting(0.03, help="kernel bandwidth on the particles' step scales (0: positions only)",
+                                     ge=0)
     radius_scale: float = setting(1.0, help="factor on the smoothed cloud's radius so that the 68 % radius "
                                   "covers ~68 % of the scans (chosen on database walks)", gt=0)
     min_radius_m: float = setting(0.5, help="smallest uncertainty radius (m) reported", ge=0)
+    consistency: float = setting(1.0, help="the radius is at least this x the walk's median distance between "
+                                 "its fixes and its smoothed positions (fixes that disagree with the motion and "
+                                 "walls make the whole walk less sure)", ge=0)
+    wall_pass_prob: float = setting(0.001, help="weight kept by a particle whose move crosses a wall, in the "
+                                    "smoother's passes (the tracker's own setting is for causal tracking)", ge=0, le=1)
 
 
 @dataclass(frozen=True)
@@ -101,7 +112,7 @@ def smooth_walk(times: np.ndarray, estimates: Sequence[Estimate], steps: WalkSte
     """The two-filter smoothed positions of one walk's scans (see the module docstring); ``tracker``:
     the (calibrated) tracker settings whose particle filter runs both ways."""
     cfg = config or SmootherConfig()
-    tracker = tracker or FusedConfig()
+    tracker = (tracker or FusedConfig()).replace(**{"particles.wall_pass_prob": cfg.wall_pass_prob})
     times = np.asarray(times, dtype=float)
     n = len(times)
     fwd = _run_pass(times, estimates, steps.steps, walls, tracker, steps.absolute)
@@ -127,14 +138,16 @@ def smooth_walk(times: np.ndarray, estimates: Sequence[Estimate], steps: WalkSte
         if f is not None and b is not None:
             fix = _fix_of(estimates[i], tracker)
             fx, fy, fsig = fix if fix is not None else (0.0, 0.0, 0.0)
-            wf, wb = two_filter_weights(f[0], f[1], b[0], b[1], cfg.bandwidth_m, fx, fy,
+            wf, wb = two_filter_weights(f[0], f[1], b[0], b[1], cfg.bandwidth_m,
+                                        math.radians(cfg.bandwidth_offset_deg), cfg.bandwidth_scale, fx, fy,
                                         fsig * sigma_per_radius * pc.fix_inflation, pc.outlier_prob,
                                         pc.outlier_radius_m)
-            xy = np.concatenate([f[0], b[0]], axis=1)
+            xy = np.concatenate([f[0][:2], b[0][:2]], axis=1)
             w = np.concatenate([wf, wb])
             sources.append("both")
         else:
-            xy, w = f if f is not None else b
+            xy, w = (f if f is not None else b)
+            xy = xy[:2]
             sources.append("forward" if f is not None else "backward")
         w = w / w.sum()
         mean = xy @ w
@@ -144,6 +157,12 @@ def smooth_walk(times: np.ndarray, estimates: Sequence[Estimate], steps: WalkSte
         lam = 0.5 * (a + c) + math.hypot(0.5 * (a - c), c2)
         out_xy[i] = mean
         out_r[i] = max(math.sqrt(max(lam, 0.0)) / sigma_per_radius * cfg.radius_scale, cfg.min_radius_m)
+    fixes = [_fix_of(e, tracker) for e in estimates]
+    has = np.array([f is not None for f in fixes], dtype=bool) & np.isfinite(out_xy[:, 0])
+    if has.any() and cfg.consistency > 0:
+        fxy = np.array([f[:2] for f, h in zip(fixes, has) if h])
+        spread = float(np.median(np.linalg.norm(fxy - out_xy[has], axis=1)))
+        out_r = np.where(np.isfinite(out_r), np.maximum(out_r, cfg.consistency * spread), out_r)
     return SmoothedTrack(out_xy, out_r, sources)
 
 
@@ -163,8 +182,8 @@ def _fix_of(est: Estimate, config: FusedConfig) -> tuple[float, float, float] | 
 
 def _run_pass(times: np.ndarray, estimates: Sequence[Estimate], steps: Steps, walls: WallMap | None,
               config: FusedConfig, absolute: bool) -> list[tuple[np.ndarray, np.ndarray] | None]:
-    """One particle-filter pass: per scan the particles' (2, N) positions and weights after its fix
-    (None before the first fix)."""
+    """One particle-filter pass: per scan the particles (4, N: x, y, offset, scale) and weights after
+    its fix (None before the first fix)."""
     pf = ParticleFilter(config.particles, walls, seed=config.seed,
                         uncertainty_quantile=config.kalman.uncertainty_quantile, absolute_heading=absolute)
     pending = steps
@@ -180,5 +199,5 @@ def _run_pass(times: np.ndarray, estimates: Sequence[Estimate], steps: Steps, wa
                 pf.update(t, np.array([x, y]), r)
             else:
                 pf.initialise(t, np.array([x, y]), r * pf.sigma_per_radius)
-        out.append((pf.p[:2].copy(), pf.w.copy()) if pf.initialised else None)
+        out.append((pf.p.copy(), pf.w.copy()) if pf.initialised else None)
     return out
