@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,10 +85,21 @@ def test_single_survey_site_gets_a_self_check(data_dir, tmp_path, capsys):
     assert (tmp_path / "r" / "heatmap.png").exists()
 
 
-def test_heatmap_uses_the_stored_floor_plan(site, tmp_path):
+def _magenta(png: Path) -> int:
+    """Pixels of a PNG that are the test plan's magenta (no colour map of the heatmap has it)."""
     from PIL import Image
 
-    img = Image.new("RGB", (320, 140), "white")
+    a = np.asarray(Image.open(png).convert("RGB")).astype(int)
+    return int(((np.abs(a - [255, 0, 255]) < 30).all(axis=2)).sum())
+
+
+def test_heatmap_uses_the_stored_floor_plan(site, tmp_path):
+    """The heatmap draws the stored plan: a magenta plan image shows up in it, and not without the plan."""
+    from PIL import Image
+
+    before = tmp_path / "before"
+    assert main(["health", "--site", "lab", "--data-dir", str(site), "--report", str(before)]) == 0
+    img = Image.new("RGB", (320, 140), (255, 0, 255))
     buf = io.BytesIO()
     img.save(buf, format="PNG")
     w2p = [[10.0, 0.0, 5.0], [0.0, -10.0, 130.0]]  # 10 px/m, y up
@@ -97,7 +109,8 @@ def test_heatmap_uses_the_stored_floor_plan(site, tmp_path):
         assert plans[0][0].shape == (140, 320, 3)
         np.testing.assert_allclose(plans[0][1], w2p)
     assert main(["health", "--site", "lab", "--data-dir", str(site), "--report", str(tmp_path / "r")]) == 0
-    assert (tmp_path / "r" / "heatmap.png").read_bytes()[:4] == b"\x89PNG"
+    assert _magenta(before / "heatmap.png") == 0
+    assert _magenta(tmp_path / "r" / "heatmap.png") > 5000  # the 32 m x 14 m plan behind the areas
 
 
 def test_health_refuses_unaligned_survey_and_unknown_site(site, capsys):

@@ -136,9 +136,11 @@ def rssi_at(walk: Walk, p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def write_wifi(path: Path, walk: Walk, *, width: int = 17, tz: str = "America/New_York", scan_every_s: float = 2.0,
-               seed: int = 1, boot_utc_phone: float = START_UTC - 5000.0, ssid: str = "AirPennNet",
+               seed: int = 1, boot_utc_phone: float = START_UTC - 5000.0, ssid: str | tuple[str, ...] = "AirPennNet",
                extra_ssid_comma: bool = False, clock_shift_s: float = 0.0) -> Path:
-    """A WiFiSignalCapturer CSV of ``walk``: ticks every ~1.05 s writing the previous scan's results."""
+    """A WiFiSignalCapturer CSV of ``walk``: ticks every ~1.05 s writing the previous scan's results.
+    ``ssid``: every AP's network, or a tuple: AP j belongs to ``ssid[j % len(ssid)]``."""
+    names = (ssid,) if isinstance(ssid, str) else tuple(ssid)
     rng = np.random.default_rng(seed)
     zi = ZoneInfo(tz)
     t0, t1 = walk.times[0] - walk.offset_s, walk.times[-1] - walk.offset_s  # phone clock
@@ -162,7 +164,7 @@ def write_wifi(path: Path, walk: Walk, *, width: int = 17, tz: str = "America/Ne
             wt = datetime.fromtimestamp(math.floor(tick + clock_shift_s), tz=zi).strftime("%Y-%m-%d %H:%M:%S")
             for j in np.flatnonzero(heard):
                 us = int(round((seen[j] - boot_utc_phone) * 1e6))
-                name = ssid + (",x" if extra_ssid_comma and j == 0 else "")
+                name = names[j % len(names)] + (",x" if extra_ssid_comma and j == 0 else "")
                 base = [wt, name, walk.bssids[j], str(int(lv[j])), str(us), "[WPA2-EAP-CCMP][ESS]", "0", "0", "1",
                         "5180" if j % 2 else "2437", "", ""]
                 if width == 17:

@@ -186,17 +186,38 @@ async def test_tracking_session_smooths_a_walk(data_dir, site):
     assert gone.status_code == 204 and after.status_code == 404
 
 
-async def test_sessions_expire_and_are_bounded(data_dir, site):
-    import time as _time
+class FakeClock:
+    """A session store's clock the test moves by hand (no real sleeps)."""
 
-    async with client(data_dir, session_ttl_s=0.2, max_sessions=3) as c:
-        ids = [(await c.post("/api/v1/sites/demo/sessions")).json()["session_id"] for _ in range(4)]
-        first = await c.get(f"/api/v1/sites/demo/sessions/{ids[0]}")  # evicted: the table holds 3
-        last = await c.get(f"/api/v1/sites/demo/sessions/{ids[3]}")
-        _time.sleep(0.3)
-        expired = await c.get(f"/api/v1/sites/demo/sessions/{ids[3]}")
-    assert first.status_code == 404 and last.status_code == 200
-    assert expired.status_code == 404 and "expired" in expired.json()["detail"]
+    def __init__(self, t: float = 1_700_000_000.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@pytest.mark.parametrize("store", ["memory", "sqlite"])
+async def test_sessions_expire_and_are_bounded(data_dir, site, store):
+    app = create_app(ServiceSettings(data_dir=data_dir, version_check_s=0.0, session_ttl_s=60.0, max_sessions=3,
+                                     sessions=store))
+    clock = app.state.sessions.store.clock = FakeClock()
+    base = "/api/v1/sites/demo/sessions"
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as c:
+        ids = [(await c.post(base)).json()["session_id"] for _ in range(4)]
+        first = await c.get(f"{base}/{ids[0]}")  # evicted: the table holds 3
+        kept = [(await c.get(f"{base}/{i}")).status_code for i in ids[1:]]
+        clock.t += 59.0  # idle 59 s of 60: alive; a scan makes it fresh again
+        scan = await c.post(f"{base}/{ids[3]}/scans", json=scan_json(site.bssids, site.rssi[5], time=10.0))
+        clock.t += 59.0  # the others idle 118 s now, ids[3] only 59 s
+        alive = await c.get(f"{base}/{ids[3]}")
+        stale = await c.get(f"{base}/{ids[1]}")
+        clock.t += 2.0  # ids[3] idle 61 s
+        expired = await c.get(f"{base}/{ids[3]}")
+        late = await c.post(f"{base}/{ids[3]}/scans", json=scan_json(site.bssids, site.rssi[6], time=20.0))
+    assert first.status_code == 404 and kept == [200, 200, 200]
+    assert scan.status_code == 200 and alive.status_code == 200
+    assert stale.status_code == 404 and expired.status_code == 404 and "expired" in expired.json()["detail"]
+    assert late.status_code == 404
 
 
 async def test_walk_for_replay(data_dir, site):

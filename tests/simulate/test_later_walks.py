@@ -31,7 +31,18 @@ def test_later_walks_keep_to_the_surveyed_corridors():
 
 
 def test_no_allowed_edges_is_the_unconstrained_walk():
+    """An empty ``allowed`` walks as freely as none; a real one changes the walk (so ``allowed`` is used)."""
     b = make_building(BuildingParams(seed=5, width=40.0, depth=30.0))
-    a = simulate_walk(b, 1.0, np.random.default_rng(4), WalkParams(fps=2.0))
-    c = simulate_walk(b, 1.0, np.random.default_rng(4), WalkParams(fps=2.0), allowed=None)
-    assert np.array_equal(a.pos_b, c.pos_b)
+    wp = WalkParams(fps=2.0)
+    free = simulate_walk(b, 1.0, np.random.default_rng(4), wp)
+    empty = simulate_walk(b, 1.0, np.random.default_rng(4), wp, allowed=frozenset())
+    assert np.array_equal(free.pos_b, empty.pos_b)
+    _, edges = b.corridor_graph()
+    one = frozenset({tuple(sorted(map(int, edges[0])))})  # keep to a single corridor where it can
+    kept = simulate_walk(b, 1.0, np.random.default_rng(4), wp, allowed=one)
+    n = min(len(kept.pos_b), len(free.pos_b))
+    assert not np.allclose(kept.pos_b[:n], free.pos_b[:n])
+    nodes, _ = b.corridor_graph()
+    corridor = np.linspace(nodes[min(one)[0]], nodes[min(one)[1]], 50)  # the kept corridor's centre line
+    assert _far_share(kept.pos_b[:, :2], corridor, 3.0) < 0.2  # it stays on that corridor
+    assert _far_share(free.pos_b[:, :2], corridor, 3.0) > 0.5  # the free walk goes elsewhere

@@ -67,9 +67,18 @@ def test_wrong_time_zone_is_refused(recordings):
     assert e.value.path.endswith("WiFiCapture.csv")
 
 
-def test_ssid_filter(recordings):
-    _, cap, rec, _ = recordings
-    assert len(assemble(cap, rec, SurveyOptions(clock_offset_s=0.0, ssids=["AirPennNet"])).table) > 0
+def test_ssid_filter(recordings, tmp_path):
+    """A capture of two networks (APs alternate AirPennNet / eduroam): the filter keeps one network's APs."""
+    w, _, rec, _ = recordings
+    write_wifi(tmp_path / "WiFiCapture.csv", w, boot_utc_phone=BOOT, ssid=("AirPennNet", "eduroam"))
+    cap = get_reader("wifi-csv").read(tmp_path / "WiFiCapture.csv", tz=TZ)
+    every = assemble(cap, rec, SurveyOptions(clock_offset_s=0.0)).table
+    penn = assemble(cap, rec, SurveyOptions(clock_offset_s=0.0, ssids=["AirPennNet"])).table
+    assert set(every.ssids.values()) == {"AirPennNet", "eduroam"}
+    assert len(penn) > 0 and set(penn.ssids.values()) == {"AirPennNet"}
+    want = {b for j, b in enumerate(w.bssids) if j % 2 == 0}  # AirPennNet's APs
+    assert set(penn.bssids) <= want and len(penn.bssids) >= len(want & set(every.bssids)) > 0
+    assert not np.isnan(penn.rssi).all(axis=1).any()  # every kept fingerprint heard an AirPennNet AP
     with pytest.raises(InputError, match="SSID"):
         assemble(cap, rec, SurveyOptions(clock_offset_s=0.0, ssids=["Other"]))
 

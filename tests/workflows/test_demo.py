@@ -14,30 +14,41 @@ from dungeon.cli import main
 SMALL = {"width": 30.0, "depth": 20.0, "corridors_x": 1, "corridors_y": 2}
 
 
-def _direct_means(scenario: Path, days) -> dict:
-    """Mean 3-D error of each demo localizer, day N's truth/scans.npz against day 0's (true positions)."""
-    from dungeon.localize.knn import paper_localizer
-    from dungeon.localize.tuned import default_localizer
-    from dungeon.types import FingerprintTable
+def _truth(scenario: Path, day: int) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """A day's simulated scans: BSSIDs, RSSI (NaN = not heard), where each was generated (building frame)."""
+    z = np.load(scenario / f"day{day:02d}" / "truth" / "scans.npz")
+    return [str(b) for b in z["bssids"]], np.asarray(z["rssi"], float), np.asarray(z["pos_building"], float)
 
-    def load(d):
-        z = np.load(scenario / f"day{d:02d}" / "truth" / "scans.npz")
-        return [str(b) for b in z["bssids"]], np.asarray(z["rssi"], float), np.asarray(z["pos_building"], float)
 
-    b0, r0, p0 = load(0)
-    n = len(p0)
-    db = FingerprintTable(bssids=b0, rssi=r0.astype(np.float32), positions=p0, floors=np.full(n, -1),
-                          buildings=np.full(n, -1), times=np.zeros(n), ids=np.arange(n))
-    out = {}
-    for d in days:
-        b, r, p = load(d)
-        scans = [{bb: v for bb, v in zip(b, row) if np.isfinite(v)} for row in r]
-        out[d] = {}
-        for name, loc in (("paper 1-NN", paper_localizer()), ("default", default_localizer())):
-            est = loc.fit(db).predict(scans)
-            pos = np.array([e.position if e.known else (np.nan,) * 3 for e in est], float)
-            out[d][name] = float(np.nanmean(np.linalg.norm(pos - p, axis=1)))
-    return out
+def _references(scenario: Path, day: int) -> dict[str, float]:
+    """References that use none of the product's localizers, from the simulator's files alone: the
+    paper's 1-NN written out here (Euclidean over dBm, -100 for unheard APs) of day N's scans against
+    day 0's at their true positions, and the error of guessing day 0's centroid for every scan."""
+    b0, r0, p0 = _truth(scenario, 0)
+    b, r, p = _truth(scenario, day)
+    col = {x: i for i, x in enumerate(sorted(set(b0) | set(b)))}
+
+    def dense(bs: list[str], rr: np.ndarray) -> np.ndarray:
+        out = np.full((len(rr), len(col)), -100.0)
+        for j, x in enumerate(bs):
+            out[:, col[x]] = np.where(np.isfinite(rr[:, j]), rr[:, j], -100.0)
+        return out
+
+    q, db = dense(b, r), dense(b0, r0)
+    nearest = ((q[:, None, :] - db[None, :, :]) ** 2).sum(axis=2).argmin(axis=1)
+    err = np.linalg.norm(p0[nearest] - p, axis=1)
+    guess = np.linalg.norm(p - p0.mean(axis=0), axis=1)
+    return {"1-NN mean": float(err.mean()), "guess median": float(np.median(guess))}
+
+
+def _check_against_references(t1: dict, refs: dict[str, float], suffix: str = "") -> None:
+    """The demo's Table 1 of a day against the independent references (tolerances: module notes)."""
+    paper, default = t1["paper 1-NN" + suffix], t1["default" + suffix]
+    # the demo's paper 1-NN (ingest, store, frames, pairing, scoring) agrees with the 1-NN written out
+    # here on the simulator's own files; seed 5: 6.44 vs 6.52 m (day 1), 11.05 vs 11.78 m (day 10)
+    assert abs(paper["mean_3d"] - refs["1-NN mean"]) <= 0.25 * refs["1-NN mean"] + 1.0, (paper, refs)
+    # the self-tuned default is no worse than the paper's 1-NN (seed 5: 4.76 vs 6.52 m, 7.93 vs 11.78 m)
+    assert default["mean_3d"] <= refs["1-NN mean"] + 0.5, (default, refs)
 
 
 def test_demo_wifi_only_path(tmp_path: Path):
@@ -56,16 +67,13 @@ def test_demo_wifi_only_path(tmp_path: Path):
         assert s["n"] > 10
         assert s["min_3d"] <= s["p25_3d"] <= s["median_3d"] <= s["p75_3d"] <= s["max_3d"]
         assert np.isfinite(s["mean_3d"])
-    # a WiFi fingerprint map works at all: far better than the floor's size on day 1
-    assert t1[1]["paper 1-NN"]["median_3d"] < 10.0
-    # the demo's scoring (ingest, store, frames, truth matching) agrees with localizing the day's
-    # simulated scans against day 0's directly, true positions on both sides (building frame); means,
-    # since with ~15 queries the median moves by metres with the few scans the ingest drops
-    direct = _direct_means(res.work / "scenario", (1, 10))
-    for day in (1, 10):
-        for name in ("paper 1-NN", "default"):
-            got, ref = t1[day][name]["mean_3d"], direct[day][name]
-            assert got <= 1.5 * ref + 2.0 and ref <= 1.5 * got + 2.0, (day, name, got, ref)
+    refs = {day: _references(res.work / "scenario", day) for day in (1, 10)}
+    # a WiFi map works on day 1: well below guessing the survey's centroid (seed 5: 4.86 and 2.90 m vs
+    # 11.5 m); day 10's aged radio leaves the paper's 1-NN near the guess (9.7 vs 10.9 m)
+    assert t1[1]["paper 1-NN"]["median_3d"] < 0.6 * refs[1]["guess median"], (t1[1], refs[1])
+    assert t1[1]["default"]["median_3d"] < 0.4 * refs[1]["guess median"], (t1[1], refs[1])
+    for day in (1, 10):  # means: with ~15 queries a median moves by metres with a dropped scan
+        _check_against_references(t1[day], refs[day])
     assert res.report.is_dir() and any(res.report.iterdir())
     for day in (1, 10):  # each later day's walk tracked with its phone IMU, as a typed record
         assert status[f"track day {day}"] == "ok", res.stages
@@ -101,14 +109,14 @@ def test_demo_maps_and_aligns(tmp_path: Path):
     assert res.to_dict()["alignment"][1]["clock_error_s"] == pytest.approx(a.clock_error_s)
     t1 = {name: score.stats for name, score in res.table1[1].items()}
     assert res.reference[1] == REF_ALIGNED
+    refs = _references(res.work / "scenario", 1)
     for name in ("paper 1-NN", "default", "paper 1-NN vs true pos.", "default vs true pos."):
         s = t1[name]
         assert s["n"] > 20 and s["min_3d"] <= s["median_3d"] <= s["max_3d"]
-        assert s["median_3d"] < 10.0  # a WiFi map works: far below the floor's 30 m size
-    direct = _direct_means(res.work / "scenario", (1,))[1]
-    for name in ("paper 1-NN", "default", "paper 1-NN vs true pos.", "default vs true pos."):
-        got, ref = t1[name]["mean_3d"], direct[name.removesuffix(" vs true pos.")]
-        assert got <= 1.5 * ref + 2.0 and ref <= 1.5 * got + 2.0, (name, got, ref)
+        # a WiFi map works: well below guessing the survey's centroid (MEASURED_SMALL)
+        assert s["median_3d"] < 0.6 * refs["guess median"], (name, s, refs)
+    for suffix in ("", " vs true pos."):  # scored against the aligned LiDAR positions, and the truth
+        _check_against_references(t1, refs, suffix)
     with SiteStore.open(res.data_dir, SITE, readonly=True) as store:
         surveys = {s["id"]: s for s in store.surveys()}
         s0 = surveys[min(surveys)]

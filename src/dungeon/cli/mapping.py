@@ -21,6 +21,11 @@ def _bars(progress: Progress) -> Callable[[str, int], Callable[[int], None]]:
     return start
 
 
+def timing_label(key: str) -> str:
+    """A stage timing's row label: ``breaks_and_scale_s`` -> ``breaks and scale (s)``."""
+    return key.removesuffix("_s").replace("_", " ") + " (s)"
+
+
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
 
@@ -71,6 +76,6 @@ def register(app: typer.Typer) -> None:
         if s.kept_reported:
             table.add_row("trajectory", "left as reported (the loops agree with it)")
         for k, v in summary["timings_s"].items():
-            table.add_row(k.replace("_s", "").replace("_", " ") + " (s)", f"{v:.1f}")
+            table.add_row(timing_label(k), f"{v:.1f}")
         table.add_row("written to", str(res.out))
         out.print(table)

@@ -52,14 +52,6 @@ class MapConfig(Config):
     floorplan_px_per_m: float = setting(10.0, help="floor-plan resolution (pixels per metre)", gt=0)
     keep_work: bool = setting(False, help="keep the fragment clouds under MAPDIR/work")
 
-    def check(self) -> "MapConfig":
-        """The config itself (validated at construction; kept for older callers)."""
-        return self
-
-    def to_dict(self) -> dict:
-        """Plain-JSON form."""
-        return self.as_dict()
-
 
 @dataclass(frozen=True)
 class MapStats:

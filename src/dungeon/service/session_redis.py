@@ -10,7 +10,6 @@ refresh the expiry.
 from __future__ import annotations
 
 import json
-import time
 
 from dungeon.errors import ConfigError, UnavailableError
 from dungeon.service.session_store import SessionRecord, SessionStore
@@ -56,7 +55,7 @@ class RedisStore(SessionStore):
             raise UnavailableError(f"session store {self.url} unavailable: {exc}", field="sessions") from None
 
     def create(self, record: SessionRecord) -> None:
-        now = time.time()
+        now = self.clock()
         key, _ = self._keys(record.id)
         ttl_ms = int(self.ttl_s * 1000)
 
@@ -88,7 +87,7 @@ class RedisStore(SessionStore):
 
     def commit(self, record: SessionRecord, point: bytes, expected_revision: int) -> bool:
         key, pts = self._keys(record.id)
-        now = time.time()
+        now = self.clock()
         done = self._call(self._commit, keys=[key, pts, self._index],
                           args=[str(expected_revision), record.state, record.scans, str(expected_revision + 1),
                                 repr(now), point, self.max_points, int(self.ttl_s * 1000), record.id])
@@ -108,7 +107,7 @@ class RedisStore(SessionStore):
         return bool(self._call(run))
 
     def count(self) -> int:
-        now = time.time()
+        now = self.clock()
         return int(self._call(self.r.zcount, self._index, now - self.ttl_s, "+inf"))
 
     def close(self) -> None:

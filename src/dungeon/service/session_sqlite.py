@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import sqlite3
 import threading
-import time
 from pathlib import Path
 
 from dungeon.service.session_store import SessionRecord, SessionStore
@@ -72,7 +71,7 @@ class SqliteStore(SessionStore):
         return conn
 
     def _live_after(self) -> float:
-        return time.time() - self.ttl_s
+        return self.clock() - self.ttl_s
 
     def _purge(self, conn: sqlite3.Connection) -> None:
         conn.execute("DELETE FROM sessions WHERE last_used < ?", (self._live_after(),))
@@ -90,7 +89,7 @@ class SqliteStore(SessionStore):
                 "INSERT INTO sessions(id, site, device, config, state, scans, revision, created, last_used)"
                 " VALUES (?,?,?,?,?,?,?,?,?)",
                 (record.id, record.site, record.device, json.dumps(record.config), record.state, record.scans,
-                 record.revision, record.created, time.time()))
+                 record.revision, record.created, self.clock()))
         except BaseException:
             conn.execute("ROLLBACK")
             raise
@@ -112,7 +111,7 @@ class SqliteStore(SessionStore):
             cur = conn.execute(
                 "UPDATE sessions SET state = ?, scans = ?, revision = ?, last_used = ?"
                 " WHERE id = ? AND revision = ? AND last_used >= ?",
-                (record.state, record.scans, expected_revision + 1, time.time(), record.id, expected_revision,
+                (record.state, record.scans, expected_revision + 1, self.clock(), record.id, expected_revision,
                  self._live_after()))
             if cur.rowcount != 1:
                 conn.execute("ROLLBACK")

@@ -11,6 +11,7 @@ import time
 from abc import ABC, abstractmethod
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import Callable
 
 
 @dataclass
@@ -33,6 +34,8 @@ class SessionStore(ABC):
 
     def __init__(self, ttl_s: float, max_sessions: int, max_points: int) -> None:
         self.ttl_s, self.max_sessions, self.max_points = float(ttl_s), int(max_sessions), int(max_points)
+        #: the store's time (UTC s) for expiry: ``time.time``, or a test's clock
+        self.clock: Callable[[], float] = time.time
 
     @abstractmethod
     def create(self, record: SessionRecord) -> None:
@@ -89,7 +92,7 @@ class MemoryStore(SessionStore):
 
     def create(self, record: SessionRecord) -> None:
         with self._lock:
-            self._expire(time.time())
+            self._expire(self.clock())
             while len(self._records) >= self.max_sessions:
                 self._drop(next(iter(self._records)))
             self._records[record.id] = _copy(record)
@@ -97,17 +100,18 @@ class MemoryStore(SessionStore):
 
     def load(self, session_id: str) -> SessionRecord | None:
         with self._lock:
-            self._expire(time.time())
+            self._expire(self.clock())
             rec = self._records.get(session_id)
             return None if rec is None else _copy(rec)
 
     def commit(self, record: SessionRecord, point: bytes, expected_revision: int) -> bool:
         with self._lock:
             cur = self._records.get(record.id)
-            if cur is None or cur.revision != expected_revision or time.time() - cur.last_used > self.ttl_s:
+            now = self.clock()
+            if cur is None or cur.revision != expected_revision or now - cur.last_used > self.ttl_s:
                 return False
             new = _copy(record)
-            new.revision, new.last_used = expected_revision + 1, time.time()
+            new.revision, new.last_used = expected_revision + 1, now
             self._records[record.id] = new
             self._records.move_to_end(record.id)
             pts = self._points[record.id]
@@ -128,7 +132,7 @@ class MemoryStore(SessionStore):
 
     def count(self) -> int:
         with self._lock:
-            self._expire(time.time())
+            self._expire(self.clock())
             return len(self._records)
 
 

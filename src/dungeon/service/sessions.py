@@ -99,8 +99,9 @@ class SessionManager:
         """A new session on ``site`` (its tracker has no fix yet; a FusedConfig makes a fused tracker)."""
         cfg = config or self.default_config
         tracker = FusedTracker(cfg) if isinstance(cfg, FusedConfig) else Tracker(cfg)
+        now = self.store.clock()
         rec = SessionRecord(secrets.token_urlsafe(16), site, device or "", cfg.as_dict(),
-                            encode_state(tracker.state()))
+                            encode_state(tracker.state()), created=now, last_used=now)
         self.store.create(rec)
         return rec
 
