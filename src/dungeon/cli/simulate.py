@@ -41,7 +41,7 @@ def register(app: typer.Typer) -> None:
         out_dir: Optional[Path] = typer.Option(None, "--out", help="Folder to write dayNN/ folders into."),
         scenario: dict = Settings(ScenarioParams, {
             "seed": "--seed", "days": "--days", "minutes": "--minutes", "test_minutes": "--test-minutes",
-            "later_walks": "--later-walks"}),
+            "later_walks": "--later-walks", "phone_days": "--phone-days", "phone_format": "--phone-format"}),
         building: dict = Settings(BuildingParams, {"width": "--width", "depth": "--depth", "floors": "--floors"}),
         corridors_x: Optional[int] = typer.Option(
             None, "--corridors-x", help="Corridors running along x (default: 2, fewer if the footprint is small)."),
@@ -72,7 +72,9 @@ def register(app: typer.Typer) -> None:
         t0 = time.perf_counter()
         with progress_bars() as p:
             sc = simulate_scenario(
-                out_dir, **scenario | {"days": parse_days(scenario["days"])}, building=plan, walk=walking,
+                out_dir, **scenario | {"days": parse_days(scenario["days"]),
+                                       "phone_days": parse_days(scenario["phone_days"]) if scenario["phone_days"] else ()},
+                building=plan, walk=walking,
                 tz=zone["tz"], full_width=not short_rows, progress=ProgressCallback(p, cumulative=False),
             )
         secs = time.perf_counter() - t0
@@ -80,7 +82,8 @@ def register(app: typer.Typer) -> None:
             {"day": d.day, "folder": str(d.folder), "wifi_csv": d.wifi_csv.name, "recording": d.recording.name,
              "frames": d.frames, "scans": d.scans}
             for d in sc.days
-        ]
+        ] + [{"day": d.day, "folder": str(d.folder), "phone_log": d.log.name, "format": d.format, "scans": d.scans}
+             for d in sc.phone_days]
         if json_out:
             print_json({"out": str(out_dir), "seed": seed, "seconds": secs, "days": rows})
             return
@@ -88,6 +91,9 @@ def register(app: typer.Typer) -> None:
         for c in ("day", "frames", "scans", "WiFi CSV", "MultiScan recording"):
             t.add_column(c, justify="right" if c in ("day", "frames", "scans") else "left")
         for r in rows:
+            if "phone_log" in r:
+                t.add_row(str(r["day"]), "-", str(r["scans"]), f"phone only: {r['phone_log']} ({r['format']})", "-")
+                continue
             t.add_row(str(r["day"]), str(r["frames"]), str(r["scans"]), r["wifi_csv"], r["recording"])
         out.print(t)
 

@@ -22,6 +22,7 @@ FORMATS: dict[str, str] = {
     "3dscannerapp": "dungeon.recordings.scanner3d:Scanner3dReader",
     "trajectory-jsonl": "dungeon.recordings.dungeon_files:TrajectoryJsonlReader",
     "dungeon-csv": "dungeon.recordings.dungeon_files:DungeonCsvReader",
+    "getsensordata": "dungeon.recordings.getsensordata:GetSensorDataReader",  # before ms-trace: both read .txt
     "ms-trace": "dungeon.recordings.ms_trace:MsTraceReader",
     "uji": "dungeon.recordings.uji:UjiCsvReader",
     "uji-longterm": "dungeon.recordings.uji:UjiLongTermReader",

@@ -35,6 +35,7 @@ from dungeon.config import DEFAULT_TZ
 from dungeon.config import Config, setting
 from dungeon.errors import ConfigError, NotFoundError
 from dungeon.simulate.building import Building, BuildingParams, make_building
+from dungeon.simulate.phone import PhoneDay, write_phone_day
 from dungeon.simulate.radio import RadioMap, RadioParams, make_radio_map, radio_params_json
 from dungeon.simulate.walker import Walk, WalkParams, simulate_walk, surveyed_edges
 from dungeon.simulate.writers import recording_id, scan_times, write_multiscan, write_wifi_csv
@@ -65,6 +66,15 @@ class Scenario:
     building: Building
     radio: RadioMap
     days: list[DayOutput] = field(default_factory=list)
+    phone_days: list[PhoneDay] = field(default_factory=list)  # phone-only walks (dungeon.simulate.phone)
+
+    def phone_day(self, d: int) -> PhoneDay:
+        """The phone-only walk of day ``d``."""
+        for x in self.phone_days:
+            if x.day == d:
+                return x
+        raise NotFoundError(f"the scenario has no phone walk on day {d} (phone days: "
+                            f"{[x.day for x in self.phone_days]})", field="phone_days")
 
     def day(self, d: int) -> DayOutput:
         """The output of day ``d``."""
@@ -239,6 +249,15 @@ def simulate_day(
     return DayOutput(day, folder, csv_path, rec, truth, len(T), len(st), walk.pos_b[:, :2])
 
 
+def simulate_phone_walk(out: Path, day: int, building: Building, radio0: RadioMap, seed: int, minutes: float,
+                        walk_params: WalkParams, start_epoch: float, *, fmt: str = "getsensordata",
+                        tz: str = DEFAULT_TZ, allowed: frozenset[tuple[int, int]] | None = None) -> PhoneDay:
+    """Simulate and write one phone-only walk of day ``day`` (:mod:`dungeon.simulate.phone`: no LiDAR)."""
+    w = wifi_walk(building, radio0, seed, day, minutes, walk_params, start_epoch, 0.0,
+                  np.random.default_rng([seed, day, 21]), allowed)
+    return write_phone_day(out, day, building, w, seed, fmt=fmt, tz=tz)
+
+
 def _event_counts(events: list[dict]) -> dict:
     out: dict[str, int] = {}
     for e in events:
@@ -279,12 +298,19 @@ class ScenarioParams(Config):
     later_walks: str = setting("anywhere", choices=("anywhere", "surveyed"),
                                help="where later walks go: any corridor, or those the day-0 survey walked "
                                "(a re-survey or test walk of the mapped part)")
+    phone_days: tuple[int, ...] = setting((), help="days with a phone-only walk (WiFi + IMU, no LiDAR; "
+                                          "out/phoneNN/, dungeon.simulate.phone)")
+    phone_format: str = setting("getsensordata", choices=("getsensordata", "ms-trace"),
+                                help="the phone-only walks' log format")
 
     def validate(self) -> None:
         """Bounds, whole non-negative days, a known time zone and a parseable start."""
         super().validate()
         if not self.days or any(int(d) != d or d < 0 for d in self.days):
             raise ConfigError(f"days must be non-negative whole days, got {list(self.days)}", field="days")
+        if any(int(d) != d or d < 1 for d in self.phone_days):
+            raise ConfigError(f"phone_days must be whole days after the survey, got {list(self.phone_days)}",
+                              field="phone_days")
         self.start_epoch()
 
     def start_epoch(self) -> float:
@@ -313,6 +339,8 @@ def simulate_scenario(
     full_width: bool = True,
     progress: Callable[[str, int, int], None] | None = None,
     later_walks: str = "anywhere",
+    phone_days: Iterable[int] = (),
+    phone_format: str = "getsensordata",
 ) -> Scenario:
     """Write the day-0 survey and later test walks under ``out/dayNN/`` (deterministic for seed)."""
     out = Path(out)
@@ -321,7 +349,8 @@ def simulate_scenario(
     except (TypeError, ValueError):
         raise ConfigError(f"days must be whole days, got {days!r}", field="days") from None
     sp = ScenarioParams(seed=seed, days=tuple(days), minutes=minutes, test_minutes=test_minutes, tz=tz,
-                        start=start, full_width=full_width, later_walks=later_walks)
+                        start=start, full_width=full_width, later_walks=later_walks,
+                        phone_days=tuple(sorted({int(d) for d in phone_days})), phone_format=phone_format)
     bp = building if isinstance(building, BuildingParams) else BuildingParams.from_overrides({"seed": seed, **(building or {})})
     rp = radio if isinstance(radio, RadioParams) else RadioParams.from_overrides(radio)
     wp = walk if isinstance(walk, WalkParams) else WalkParams.from_overrides(walk)
@@ -344,9 +373,19 @@ def simulate_scenario(
             allowed = surveyed_edges(b, sc.days[0].path_xy) or None
         sc.days.append(simulate_day(out, d, b, rm, seed, mins, wp, start_d, tz=tz, full_width=full_width, progress=cb,
                                     allowed=allowed))
+    for d in sp.phone_days:  # phone-only walks: the same corridors as the later LiDAR walks
+        allowed = None
+        if sp.later_walks == "surveyed" and sc.days and sc.days[0].day == 0:
+            allowed = surveyed_edges(b, sc.days[0].path_xy) or None
+        if progress is not None:
+            progress(f"phone walk day {d:02d}", 0, 1)
+        sc.phone_days.append(simulate_phone_walk(out, d, b, rm, seed, tm, wp, day_start(t0, seed, d),
+                                                 fmt=sp.phone_format, tz=tz, allowed=allowed))
     _write_json(out / "scenario.json", {
         "seed": seed, "days": days, "minutes": minutes, "test_minutes": tm, "timezone": tz, "start": start,
         "later_walks": sp.later_walks,
         "folders": [str(x.folder.name) for x in sc.days],
+        "phone_days": list(sp.phone_days), "phone_format": sp.phone_format,
+        "phone_folders": [str(x.folder.name) for x in sc.phone_days],
     })
     return sc
