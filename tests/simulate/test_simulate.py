@@ -121,6 +121,24 @@ def test_days_change_the_radio_map():
     assert rm.on_day(10, b, seed=4).tx.tolist() == later.tx.tolist()  # deterministic
 
 
+def test_days_share_one_history():
+    """What changed by day 9 has still changed on day 10 (a phone walk of day 9 can refresh day 10)."""
+    b = make_building(seed=4)
+    rm = make_radio_map(b, seed=4)
+    d9, d10 = rm.on_day(9, b, seed=4), rm.on_day(10, b, seed=4)
+    n = len(rm.bssids)
+    gone9, gone10 = ~d9.active[:n] & rm.active, ~d10.active[:n] & rm.active
+    assert gone9.sum() > 5 and np.all(gone10[gone9])  # removed for good
+    assert d9.bssids == d10.bssids[: len(d9.bssids)]  # the APs installed by day 9 are still there
+    P = len(rm.ap_pos)
+    moved9 = np.any(d9.ap_pos[:P] != rm.ap_pos, axis=1)
+    alive10 = np.isin(np.arange(P), d10.phys[d10.active])
+    assert (moved9 & alive10).any()
+    assert np.array_equal(d10.ap_pos[:P][moved9 & alive10], d9.ap_pos[:P][moved9 & alive10])  # moved for good
+    # transmit powers: a day apart they differ far less than ten days apart
+    assert np.abs(d10.tx[:n] - d9.tx[:n]).mean() < 0.5 * np.abs(d10.tx[:n] - rm.tx).mean()
+
+
 # --- files ---------------------------------------------------------------------------------
 def test_day_folders_hold_the_listed_files(scenario):
     for d in scenario.days:

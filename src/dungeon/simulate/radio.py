@@ -46,7 +46,8 @@ Received power of radio ``a`` at point ``x`` (dBm)::
   and nothing below -95 dBm is reported (the real Equad-01 table has no reading below -95 dBm).
 * Each scan sweeps 2.4 GHz channels first, then 5 GHz: a radio's reading is taken where the
   walker was at that moment (up to ~1.8 s before the scan completes), as its last-seen time says.
-* Change over days (:meth:`RadioMap.on_day`): transmit-power drift (1.5 dB x sqrt(days)),
+* Change over days (:meth:`RadioMap.on_day`, one history per seed: what changed by day 9 has
+  still changed on day 10): transmit-power drift (a random walk, 1.5 dB x sqrt(days)),
   radio-resource-management power steps of +-3/6 dB (rate 0.25/day per radio; enterprise
   controllers step power in 3 dB units), APs removed (0.05/day), added (0.01/day) and moved
   10-30 m (0.04/day), foreign devices coming and going, a per-day people/door loss per AP, and a
@@ -58,6 +59,7 @@ Received power of radio ``a`` at point ``x`` (dBm)::
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -216,25 +218,29 @@ class RadioMap:
         if day <= 0:
             return self
         p = self.params
-        rng = np.random.default_rng([seed, int(round(day * 1000)), 77])
-        R = len(self.bssids)
-        tx = self.tx + rng.normal(0, p.tx_drift_db_per_sqrt_day * np.sqrt(day), R)
-        steps = rng.random(R) < 1 - np.exp(-p.rrm_rate_per_day * day)
-        tx = tx + steps * rng.choice([-6.0, -3.0, 3.0, 6.0], R)
-        # physical APs removed / moved
-        P = len(self.ap_pos)
+        rng = np.random.default_rng([seed, int(round(day * 1000)), 77])  # this day's own: crowds, doors
+        life = np.random.default_rng([seed, 77, 1])  # the building's history: the same on every day
+        R, P = len(self.bssids), len(self.ap_pos)
+        u_step, step_db = life.random(R), life.choice([-6.0, -3.0, 3.0, 6.0], R)
+        u_remove, u_move, u_foreign = life.random(P), life.random(P), life.random(P)
+        ang, dist = life.uniform(0, 2 * np.pi, P), life.uniform(*p.move_distance_m, P)
+        # transmit power: a random walk over whole days (linear within a day), sampled at ``day``
+        whole = int(math.floor(day))
+        z = np.random.default_rng([seed, 77, 2]).normal(0.0, 1.0, (whole + 1, R))
+        walk = z[:whole].sum(0) + (day - whole) * z[whole]
+        tx = self.tx + p.tx_drift_db_per_sqrt_day * walk
+        tx = tx + (u_step < 1 - np.exp(-p.rrm_rate_per_day * day)) * step_db
+        # physical APs removed / moved (once removed or moved, for good)
         infra = np.array([k != "foreign" for k in self.ap_kind])
-        removed = rng.random(P) < 1 - np.exp(-p.remove_rate_per_day * day)
-        moved = (rng.random(P) < 1 - np.exp(-p.move_rate_per_day * day)) & ~removed
+        removed = u_remove < 1 - np.exp(-p.remove_rate_per_day * day)
+        moved = (u_move < 1 - np.exp(-p.move_rate_per_day * day)) & ~removed
         ap_pos = self.ap_pos.copy()
         if moved.any():
-            ang = rng.uniform(0, 2 * np.pi, moved.sum())
-            dist = rng.uniform(*p.move_distance_m, moved.sum())
-            ap_pos[moved, 0] = np.clip(ap_pos[moved, 0] + dist * np.cos(ang), 0.5, building.params.width - 0.5)
-            ap_pos[moved, 1] = np.clip(ap_pos[moved, 1] + dist * np.sin(ang), 0.5, building.params.depth - 0.5)
+            ap_pos[moved, 0] = np.clip(ap_pos[moved, 0] + dist[moved] * np.cos(ang[moved]), 0.5, building.params.width - 0.5)
+            ap_pos[moved, 1] = np.clip(ap_pos[moved, 1] + dist[moved] * np.sin(ang[moved]), 0.5, building.params.depth - 0.5)
         active = self.active & ~removed[self.phys]
         # foreign APs come and go more (phones, hotspots): half of them replaced per ~10 days
-        foreign_gone = (rng.random(P) < 1 - np.exp(-0.07 * day)) & ~infra
+        foreign_gone = (u_foreign < 1 - np.exp(-0.07 * day)) & ~infra
         active &= ~foreign_gone[self.phys]
         new = replace(
             self,
@@ -245,9 +251,11 @@ class RadioMap:
             extra_loss=np.abs(rng.normal(0, p.people_loss_db, P)),
             day=float(day),
         )
-        n_add = rng.poisson(p.add_rate_per_day * day * infra.sum())
-        if n_add:
-            new = _add_aps(new, building, rng, n_add, kind="room")
+        # APs added: a Poisson process of installations, the k-th always the same AP
+        gaps = np.random.default_rng([seed, 77, 3]).exponential(1.0 / max(p.add_rate_per_day * infra.sum(), 1e-12), 4096)
+        n_add = int(np.searchsorted(np.cumsum(gaps), day, side="right"))
+        for k in range(n_add):
+            new = _add_aps(new, building, np.random.default_rng([seed, 77, 4, k]), 1, kind="room")
         return new
 
     def aps_json(self, building: Building) -> list[dict]:
