@@ -31,7 +31,8 @@ def register(app: typer.Typer) -> None:
             "seed": "--seed", "days": "--days", "minutes": "--minutes", "test_minutes": "--test-minutes", "fps": "--fps",
             "later_walks": "--later-walks",
             "lidar": "--lidar/--no-lidar", "cloud": "--cloud", "min_fitness": "--min-fitness",
-            "map_voxel_m": "--map-voxel"}),
+            "map_voxel_m": "--map-voxel", "phone_refresh": "--phone-refresh/--no-phone-refresh",
+            "phone_day": "--phone-day", "phone_minutes": "--phone-minutes", "phone_format": "--phone-format"}),
         mapping: dict = Settings(MapConfig, {
             "fragment.window_s": "--window", "fragment.step_s": "--step", "workers": "--workers"}),
         json_out: bool = JsonOpt,
@@ -119,6 +120,14 @@ def print_result(res: "DemoResult", console: Console) -> None:
                       _f(tr.tracked_wifi_only["mean_2d"]), _f(tr.tracked["median_2d"]), _f(tr.fused_over_per_scan()),
                       f"{100 * tr.tracked_by_particles:.0f} %")
         console.print(t)
+    pr = res.phone_refresh
+    if pr is not None:
+        console.print(f"phone refresh: the day-{pr.day} phone-only walk ({pr.format}, {pr.scans} scans) placed by the "
+                      f"smoother with a median 68 % radius of {_f(pr.sigma_median_m)} m (true error mean "
+                      f"{_f(pr.placement_error_mean_m)} m, median {_f(pr.placement_error_median_m)} m); version "
+                      f"{pr.version}: +{pr.added} estimated fingerprints, {pr.superseded} superseded, "
+                      f"{pr.adopted_aps} APs adopted, {pr.retired_aps} retired. Table 1's 'default + phone refresh' "
+                      "row localizes the last day against it.", highlight=False)
     if res.report:
         console.print(f"report: {res.report}")
     console.print(f"work folder: {res.work} ({res.seconds} s)")

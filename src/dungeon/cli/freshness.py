@@ -187,14 +187,15 @@ def merge(
     half_life_days: float = typer.Option(90.0, "--half-life-days", help="Time weight half-life recorded for kept fingerprints."),
     as_json: bool = JsonOpt,
 ) -> None:
-    """Merge an aligned survey into the site and publish a new version."""
-    from dungeon.fingerprints.merge import MergePolicy, merge_survey
+    """Merge an aligned survey (or refresh from a phone-only survey) into the site and publish a new version."""
+    from dungeon.fingerprints.merge import MergePolicy
     from dungeon.fingerprints.store import SiteStore
+    from dungeon.freshness.phone_refresh import merge_any
 
     policy = MergePolicy(radius_m=radius, min_age_gap_s=min_gap_h * 3600.0, half_life_days=half_life_days,
                          max_radius_m=max(10.0, radius))
     with SiteStore.open(data_dir, site) as store:
-        v = merge_survey(store, survey, policy)
+        v = merge_any(store, survey, policy)
         info = next(x for x in store.versions() if x["id"] == v)
     info["meta"].pop("superseded_ids", None)
     if as_json:

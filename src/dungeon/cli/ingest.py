@@ -31,9 +31,14 @@ def register(app: typer.Typer) -> None:
     @app.command("ingest")
     @with_settings
     def ingest(
-        wifi: Path = typer.Option(..., "--wifi", help="WiFiSignalCapturer CSV (WiFiCapture_*.csv)."),
-        multiscan: Path = typer.Option(..., "--multiscan", help="MultiScan recording folder."),
-        tz: str = typer.Option(..., "--tz", help=f"The phone's time zone (IANA name, e.g. {DEFAULT_TZ})."),
+        wifi: Optional[Path] = typer.Option(None, "--wifi", help="WiFiSignalCapturer CSV (WiFiCapture_*.csv)."),
+        multiscan: Optional[Path] = typer.Option(None, "--multiscan", help="MultiScan recording folder."),
+        tz: Optional[str] = typer.Option(None, "--tz", help=f"The phone's time zone (IANA name, e.g. {DEFAULT_TZ})."),
+        walk: Optional[List[Path]] = typer.Option(
+            None, "--walk", help="A phone-only walk (MS trace or GetSensorData log; repeat for more): placed on the "
+                                 "site by the smoother and stored as a phone survey, instead of --wifi/--multiscan."),
+        walk_format: Optional[str] = typer.Option(None, "--walk-format",
+                                                  help="Format of the --walk files: ms-trace or getsensordata (default: guessed)."),
         site: str = SiteOpt,
         data_dir: Optional[Path] = DataDirOpt,
         pairing: dict = Settings(SurveyOptions, {
@@ -49,8 +54,19 @@ def register(app: typer.Typer) -> None:
             None, "--trajectory", help="A corrected trajectory.jsonl of this recording (epoch ns, ARKit-frame location)."),
         json_out: bool = JsonOpt,
     ) -> None:
-        """A WiFi capture + a MultiScan recording -> a survey of fingerprints in a site."""
+        """A WiFi capture + a MultiScan recording -> a survey of fingerprints in a site (or --walk: phone-only walks)."""
         from dungeon.workflows.surveys import ingest_survey
+
+        if walk:
+            from dungeon.cli.walks import ingest_walks_command
+
+            if wifi is not None or multiscan is not None:
+                raise ConfigError("--walk is a phone-only survey: leave out --wifi and --multiscan", field="walk")
+            ingest_walks_command(walk, walk_format, data_dir, site, name, allow_duplicate, json_out)
+            return
+        for value, flag in ((wifi, "--wifi"), (multiscan, "--multiscan"), (tz, "--tz")):
+            if value is None:
+                raise ConfigError(f"{flag} is needed (or --walk FILE for a phone-only survey)", field=flag.lstrip("-"))
 
         if map_dir is not None and trajectory is not None:
             raise ConfigError("give --map or --trajectory, not both", field="trajectory")

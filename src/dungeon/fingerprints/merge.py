@@ -210,7 +210,7 @@ def stack_tables(parts: list[FingerprintTable]) -> FingerprintTable:
 
 
 def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePolicy,
-                  k: int = 3, fill: float = -100.0) -> dict | None:
+                  k: int = 3, fill: float = -100.0, planner=None) -> dict | None:
     """Would merging ``new`` raise the error? Held-back scans localized against both maps.
 
     Both surveys are split by area (alternate grid cells, at least four superseding radii wide so
@@ -221,7 +221,8 @@ def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePo
     The new survey's scans speak for today's radio: when they are clearly served better, the site's
     older fingerprints localizing worse against the fresher map is the change itself, not damage,
     so that check then does not refuse. The deciding check is returned (``refuse`` says whether
-    it refuses); None when a side has fewer than 10 scans.
+    it refuses); None when a side has fewer than 10 scans. ``planner(base, add)`` gives a merge's
+    member ids (default: :func:`plan_merge` by ``policy``; a phone refresh passes its own).
     """
     from dungeon.localize.knn import KNNLocalizer
 
@@ -240,8 +241,8 @@ def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePo
     def compare(base: FingerprintTable, add: FingerprintTable, test: FingerprintTable, what: str) -> dict | None:
         if len(test) < 10 or len(base) < k or len(add) == 0:
             return None
-        plan = plan_merge(base, add, policy)
-        cand = stack_tables([base.subset(np.isin(base.ids, plan["members"])), add.subset(np.isin(add.ids, plan["members"]))])
+        members = planner(base, add) if planner is not None else plan_merge(base, add, policy)["members"]
+        cand = stack_tables([base.subset(np.isin(base.ids, members)), add.subset(np.isin(add.ids, members))])
         e_cur, e_new = errors(base, test), errors(cand, test)
         ok = np.isfinite(e_cur) & np.isfinite(e_new)
         if ok.sum() < 10:

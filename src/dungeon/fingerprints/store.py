@@ -12,6 +12,10 @@ Layout (``<data_dir>/<site>.sqlite``):
   fingerprints. ``meta.current_version`` names the one served; rollback moves that pointer, and
   every earlier version stays readable.
 - ``assets``: named blobs (the floor-plan PNG, its world-to-pixel transform in ``meta``).
+- Schema 2: ``surveys.kind`` (:data:`SURVEY_KINDS`: ``phone`` = a phone-only walk whose positions
+  are estimated), ``fingerprints.sigma_m`` (an estimated position's 68 % radius, NULL when
+  surveyed), ``retired_aps``: APs a version no longer trusts in fingerprints older than
+  ``before_t`` (a phone refresh found them dead; a later version keeps its parent's).
 
 The schema version is ``PRAGMA user_version``; :data:`MIGRATIONS` upgrades older files in order.
 """
@@ -31,79 +35,8 @@ import numpy as np
 
 from dungeon.config import check_site_name, data_dir as resolve_data_dir
 from dungeon.errors import ConfigError, ConflictError, InputError, NotFoundError
+from dungeon.fingerprints.schema import MIGRATIONS, SCHEMA_VERSION, SURVEY_KINDS  # noqa: F401 - re-exported
 from dungeon.types import FingerprintTable, RssiMatrix
-
-MIGRATIONS: list[str] = [
-    # 1: initial schema
-    """
-    CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-    CREATE TABLE surveys (
-        id INTEGER PRIMARY KEY,
-        name TEXT NOT NULL,
-        format TEXT NOT NULL,
-        device TEXT NOT NULL DEFAULT '',
-        start_utc REAL,
-        end_utc REAL,
-        timezone TEXT,
-        clock_offset_s REAL,
-        frame TEXT NOT NULL DEFAULT 'site' CHECK (frame IN ('site', 'own')),
-        transform TEXT,
-        created_at REAL NOT NULL,
-        meta TEXT NOT NULL DEFAULT '{}'
-    );
-    CREATE TABLE survey_sources (
-        survey_id INTEGER NOT NULL REFERENCES surveys(id) ON DELETE CASCADE,
-        path TEXT NOT NULL,
-        sha256 TEXT NOT NULL,
-        bytes INTEGER NOT NULL
-    );
-    CREATE INDEX survey_sources_sha ON survey_sources(sha256);
-    CREATE TABLE access_points (
-        id INTEGER PRIMARY KEY,
-        bssid TEXT NOT NULL UNIQUE,
-        ssid TEXT NOT NULL DEFAULT '',
-        freq INTEGER
-    );
-    CREATE TABLE fingerprints (
-        id INTEGER PRIMARY KEY,
-        survey_id INTEGER NOT NULL REFERENCES surveys(id) ON DELETE CASCADE,
-        t REAL,
-        x REAL NOT NULL, y REAL NOT NULL, z REAL NOT NULL,
-        floor INTEGER NOT NULL DEFAULT -1,
-        building INTEGER NOT NULL DEFAULT -1,
-        device TEXT NOT NULL DEFAULT '',
-        pair_error_s REAL
-    );
-    CREATE INDEX fingerprints_survey ON fingerprints(survey_id);
-    CREATE TABLE readings (
-        fingerprint_id INTEGER NOT NULL REFERENCES fingerprints(id) ON DELETE CASCADE,
-        ap_id INTEGER NOT NULL REFERENCES access_points(id),
-        rssi REAL NOT NULL,
-        PRIMARY KEY (fingerprint_id, ap_id)
-    ) WITHOUT ROWID;
-    CREATE TABLE versions (
-        id INTEGER PRIMARY KEY,
-        parent_id INTEGER REFERENCES versions(id),
-        created_at REAL NOT NULL,
-        note TEXT NOT NULL DEFAULT '',
-        meta TEXT NOT NULL DEFAULT '{}'
-    );
-    CREATE TABLE version_members (
-        version_id INTEGER NOT NULL REFERENCES versions(id) ON DELETE CASCADE,
-        fingerprint_id INTEGER NOT NULL REFERENCES fingerprints(id) ON DELETE CASCADE,
-        PRIMARY KEY (version_id, fingerprint_id)
-    ) WITHOUT ROWID;
-    CREATE TABLE assets (
-        name TEXT PRIMARY KEY,
-        content_type TEXT NOT NULL,
-        data BLOB NOT NULL,
-        meta TEXT NOT NULL DEFAULT '{}',
-        updated_at REAL NOT NULL
-    );
-    """,
-]
-
-SCHEMA_VERSION = len(MIGRATIONS)
 
 #: SQLite files in a data directory that are not sites (the service's token store).
 RESERVED_NAMES = frozenset({"tokens"})
@@ -244,8 +177,11 @@ class SiteStore:
         transform: np.ndarray | None = None,
         meta: dict | None = None,
         allow_duplicate: bool = False,
+        kind: str = "survey",
     ) -> int:
-        """Record a survey and its source files (with hashes); returns its id."""
+        """Record a survey and its source files (with hashes); returns its id. ``kind``: :data:`SURVEY_KINDS`."""
+        if kind not in SURVEY_KINDS:
+            raise ConfigError(f"survey kind {kind!r}: expected one of {', '.join(SURVEY_KINDS)}", field="kind")
         hashes = [(Path(s), file_sha256(s), _path_bytes(Path(s))) for s in sources]
         with self.transaction():
             if not allow_duplicate:
@@ -261,11 +197,11 @@ class SiteStore:
                         )
             cur = self.conn.execute(
                 "INSERT INTO surveys(name, format, device, start_utc, end_utc, timezone, clock_offset_s,"
-                " frame, transform, created_at, meta) VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                " frame, transform, created_at, meta, kind) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
                 (
                     name, fmt, device, start_utc, end_utc, timezone, clock_offset_s, frame,
                     None if transform is None else json.dumps(np.asarray(transform, float).tolist()),
-                    time.time(), json.dumps(meta or {}),
+                    time.time(), json.dumps(meta or {}), kind,
                 ),
             )
             sid = int(cur.lastrowid)
@@ -336,8 +272,15 @@ class SiteStore:
         *,
         pair_errors: np.ndarray | None = None,
         freqs: dict[str, int] | None = None,
+        sigma_m: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Insert every row of ``table`` into ``survey_id``; returns the new fingerprint ids."""
+        """Insert every row of ``table`` into ``survey_id``; returns the new fingerprint ids.
+
+        ``sigma_m``: each estimated position's 68 % radius (m; phone-only surveys), None when surveyed."""
+        if sigma_m is not None:
+            sigma_m = np.asarray(sigma_m, dtype=float)
+            if sigma_m.shape != (len(table),) or not np.all(np.isfinite(sigma_m) & (sigma_m >= 0)):
+                raise InputError(f"sigma_m: expected {len(table)} finite radii >= 0", field="sigma_m")
         if not np.all(np.isfinite(table.positions)):
             raise InputError("fingerprint positions must be finite", field="positions")
         rd = table.readings
@@ -353,15 +296,16 @@ class SiteStore:
             devices = table.devices or [""] * len(table)
             pe = pair_errors if pair_errors is not None else np.full(len(table), np.nan)
             self.conn.executemany(
-                "INSERT INTO fingerprints(id, survey_id, t, x, y, z, floor, building, device, pair_error_s)"
-                " VALUES (?,?,?,?,?,?,?,?,?,?)",
+                "INSERT INTO fingerprints(id, survey_id, t, x, y, z, floor, building, device, pair_error_s, sigma_m)"
+                " VALUES (?,?,?,?,?,?,?,?,?,?,?)",
                 (
                     (
                         int(i), survey_id, _none(t), float(p[0]), float(p[1]), float(p[2]),
-                        int(f), int(b), d, _none(e),
+                        int(f), int(b), d, _none(e), _none(sg),
                     )
-                    for i, t, p, f, b, d, e in zip(
-                        ids, table.times, table.positions, table.floors, table.buildings, devices, pe
+                    for i, t, p, f, b, d, e, sg in zip(
+                        ids, table.times, table.positions, table.floors, table.buildings, devices, pe,
+                        sigma_m if sigma_m is not None else np.full(len(table), np.nan),
                     )
                 ),
             )
@@ -371,6 +315,19 @@ class SiteStore:
                     rd.values.astype(float).tolist()),
             )
         return ids
+
+    def placement_sigma(self, ids: np.ndarray) -> np.ndarray:
+        """Each fingerprint's estimated-position radius (m); NaN where surveyed (LiDAR, dataset)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        rows = dict(self.conn.execute("SELECT id, sigma_m FROM fingerprints WHERE sigma_m IS NOT NULL").fetchall())
+        return np.asarray([np.nan if rows.get(int(i)) is None else rows[int(i)] for i in ids], dtype=float)
+
+    def retired_aps(self, version: int | None = None) -> dict[str, float]:
+        """BSSID -> time before which ``version`` (default: current) ignores its readings."""
+        v = self._resolve_version(version)
+        return dict(self.conn.execute(
+            "SELECT a.bssid, r.before_t FROM retired_aps r JOIN access_points a ON a.id = r.ap_id"
+            " WHERE r.version_id = ?", (v if v is not None else -1,)).fetchall())
 
     def set_fingerprint_positions(self, ids: np.ndarray, positions: np.ndarray) -> None:
         """Move fingerprints (e.g. after alignment into the site frame)."""
@@ -385,14 +342,25 @@ class SiteStore:
         """The version served (None before the first publish)."""
         return self.get_meta("current_version")
 
-    def publish(self, members: Sequence[int] | np.ndarray, note: str = "", meta: dict | None = None) -> int:
-        """Publish a new version holding exactly the fingerprints ``members``; it becomes current."""
+    def publish(self, members: Sequence[int] | np.ndarray, note: str = "", meta: dict | None = None,
+                retire: dict[str, float] | None = None) -> int:
+        """Publish a new version holding exactly the fingerprints ``members``; it becomes current.
+
+        It keeps the parent's retired APs, and ``retire`` (BSSID -> time) adds more: their readings
+        in fingerprints older than that time are not served."""
         with self.transaction():
+            parent = self.current_version()
             cur = self.conn.execute(
                 "INSERT INTO versions(parent_id, created_at, note, meta) VALUES (?,?,?,?)",
-                (self.current_version(), time.time(), note, json.dumps(meta or {})),
+                (parent, time.time(), note, json.dumps(meta or {})),
             )
             vid = int(cur.lastrowid)
+            retired = self.retired_aps(parent) if parent is not None else {}
+            retired.update(retire or {})
+            if retired:
+                ids = dict(self.conn.execute("SELECT bssid, id FROM access_points").fetchall())
+                self.conn.executemany("INSERT INTO retired_aps(version_id, ap_id, before_t) VALUES (?,?,?)",
+                                      [(vid, ids[b], float(t)) for b, t in retired.items() if b in ids])
             self.conn.executemany(
                 "INSERT INTO version_members(version_id, fingerprint_id) VALUES (?, ?)",
                 ((vid, int(i)) for i in np.asarray(members, dtype=np.int64)),
@@ -466,6 +434,9 @@ class SiteStore:
         fid, aid, val = _read_columns(self.conn.execute(
             f"SELECT fingerprint_id, ap_id, rssi FROM readings WHERE fingerprint_id IN ({members})"
             " ORDER BY fingerprint_id, ap_id", args))
+        if survey_id is None and not all_fingerprints:
+            fid, aid, val = self._drop_retired(v, ids, np.asarray([np.nan if r[2] is None else r[2] for r in fps]),
+                                               fid, aid, val)
         ap_ids = np.unique(aid)
         aps = dict(((r[0], (r[1], r[2])) for r in self.conn.execute("SELECT id, bssid, ssid FROM access_points")))
         rows = np.searchsorted(ids, fid)
@@ -486,6 +457,19 @@ class SiteStore:
             ssids={aps[int(a)][0]: aps[int(a)][1] for a in ap_ids},
             meta={"site": self.site, "version": None if survey_id or all_fingerprints else self._resolve_version(version)},
         )
+
+    def _drop_retired(self, version: int | None, ids: np.ndarray, times: np.ndarray, fid: np.ndarray,
+                      aid: np.ndarray, val: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The readings without those of APs ``version`` retired, in fingerprints older than the retirement."""
+        rows = self.conn.execute("SELECT ap_id, before_t FROM retired_aps WHERE version_id = ?",
+                                 (version if version is not None else -1,)).fetchall()
+        if not rows or not len(fid):
+            return fid, aid, val
+        before = dict(rows)
+        cut = np.asarray([before.get(int(a), -np.inf) for a in aid], dtype=float)
+        t = times[np.searchsorted(ids, fid)]
+        keep = ~(np.isfinite(cut) & ~(t >= cut))  # unknown times count as old
+        return fid[keep], aid[keep], val[keep]
 
     # -- assets --------------------------------------------------------------------------------
     def put_asset(self, name: str, data: bytes, content_type: str, meta: dict | None = None) -> None:

@@ -341,8 +341,10 @@ def simulate_scenario(
     later_walks: str = "anywhere",
     phone_days: Iterable[int] = (),
     phone_format: str = "getsensordata",
+    phone_minutes: float | None = None,
 ) -> Scenario:
-    """Write the day-0 survey and later test walks under ``out/dayNN/`` (deterministic for seed)."""
+    """Write the day-0 survey and later test walks under ``out/dayNN/`` and phone-only walks under
+    ``out/phoneNN/`` (``phone_minutes`` long, default ``test_minutes``); deterministic for seed."""
     out = Path(out)
     try:
         days = sorted({int(d) for d in days})
@@ -379,7 +381,8 @@ def simulate_scenario(
             allowed = surveyed_edges(b, sc.days[0].path_xy) or None
         if progress is not None:
             progress(f"phone walk day {d:02d}", 0, 1)
-        sc.phone_days.append(simulate_phone_walk(out, d, b, rm, seed, tm, wp, day_start(t0, seed, d),
+        pm = tm if phone_minutes is None else phone_minutes
+        sc.phone_days.append(simulate_phone_walk(out, d, b, rm, seed, pm, wp, day_start(t0, seed, d),
                                                  fmt=sp.phone_format, tz=tz, allowed=allowed))
     _write_json(out / "scenario.json", {
         "seed": seed, "days": days, "minutes": minutes, "test_minutes": tm, "timezone": tz, "start": start,

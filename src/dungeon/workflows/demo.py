@@ -35,10 +35,10 @@ from dungeon.errors import ConfigError, StageError
 from dungeon.simulate.realism import EQUAD_LIKE
 from dungeon.simulate.scenario import Scenario, simulate_scenario
 from dungeon.workflows.demo_results import (
-    DayAlignment, DayMapping, DayTracking, DemoResult, Score, core_failures,
+    DayAlignment, DayMapping, DayTracking, DemoResult, PhoneRefresh, Score, core_failures,
 )
 from dungeon.workflows.demo_truth import (
-    ate_m, clock_error_s, phone_minus_true_s, true_own_to_site, true_scan_positions,
+    ate_m, clock_error_s, phone_minus_true_s, phone_truth_in_site, true_own_to_site, true_scan_positions,
 )
 from dungeon.workflows.progress import SILENT, Counter, Reporter, StageBars, StageRun, run_stage
 
@@ -64,11 +64,20 @@ class DemoConfig(Config):
                          choices=("quick", "map"))
     min_fitness: float = setting(0.3, help="Refuse an alignment below this ICP fitness (0-1).", gt=0, le=1)
     map_voxel_m: float = setting(0.1, help="TSDF / cloud voxel of the day-0 map (m).", gt=0)
+    phone_refresh: bool = setting(True, help="A phone-only walk (no LiDAR) on phone_day refreshes the site before "
+                                  "the last day; Table 1 of the last day is scored with and without it.")
+    phone_day: int = setting(9, help="The day of the phone-only walk.", ge=1)
+    phone_minutes: float = setting(4.0, help="Length of the phone-only walk (minutes).", gt=0)
+    phone_format: str = setting("getsensordata", choices=("getsensordata", "ms-trace"),
+                                help="The phone-only walk's log format.")
 
     def validate(self) -> None:
         super().validate()
         if not self.days or min(self.days) < 0:
             raise ConfigError(f"days={self.days!r}: expected non-negative whole days", field="days")
+        if self.phone_refresh and self.phone_day in self.days:
+            raise ConfigError(f"phone_day={self.phone_day}: a day of its own (not one of the LiDAR days {self.days})",
+                              field="phone_day")
 
 
 @dataclass
@@ -89,6 +98,8 @@ class DemoState:
     results: dict[int, dict[str, Score]] = field(default_factory=dict)
     stages: list[StageRun] = field(default_factory=list)
     tracking: dict[int, DayTracking] = field(default_factory=dict)
+    queries: dict[int, tuple[list[dict], dict[str, np.ndarray], np.ndarray]] = field(default_factory=dict)
+    phone: PhoneRefresh | None = None
 
 
 def _as_scans(table) -> list[dict]:
@@ -98,11 +109,13 @@ def _as_scans(table) -> list[dict]:
 # --------------------------------------------------------------------------- stages
 def stage_simulate(state: DemoState, minutes: float, test_minutes: float, fps: float,
                    progress: Counter | None = None, building: dict | None = None,
-                   later_walks: str = "surveyed") -> Scenario:
-    """Write the scenario (day-0 survey + test walks)."""
+                   later_walks: str = "surveyed", phone_days: tuple[int, ...] = (),
+                   phone_format: str = "getsensordata", phone_minutes: float | None = None) -> Scenario:
+    """Write the scenario (day-0 survey + test walks + phone-only walks)."""
     state.scenario = simulate_scenario(
         state.work / "scenario", seed=state.seed, days=state.days, minutes=minutes, test_minutes=test_minutes,
         building=building, walk={"fps": fps}, tz=TZ, progress=progress, later_walks=later_walks,
+        phone_days=phone_days, phone_format=phone_format, phone_minutes=phone_minutes,
     )
     return state.scenario
 
@@ -258,6 +271,7 @@ def stage_localize(state: DemoState, day: int) -> dict[str, Score]:
         times = np.array([s.time for s in cap.scans if s.readings])
         refs = {"main": true_scan_positions(sc, day, scans, times - phone_minus_true_s(sc, day))}
         state.reference[day] = REF_TRUTH + " (CSV scans)"
+    state.queries[day] = (scans, refs, times)
     state.results[day] = _localize(table, scans, refs, times)
     return state.results[day]
 
@@ -288,6 +302,51 @@ def stage_track(state: DemoState, day: int) -> DayTracking:
     with SiteStore.open(state.data_dir, SITE, readonly=True) as store:
         state.tracking[day] = DayTracking.from_score(score([replay_site_capture(store, walk)]))
     return state.tracking[day]
+
+
+def stage_phone_refresh(state: DemoState, phone_day: int) -> PhoneRefresh:
+    """`dungeon ingest --walk` of the phone-only walk of ``phone_day`` (placed by the smoother against the
+    published site), then the phone refresh merge (:mod:`dungeon.freshness.phone_refresh`); its placement
+    error against the simulator's truth."""
+    from dungeon.fingerprints.store import SiteStore
+    from dungeon.freshness.phone_refresh import merge_phone_survey
+    from dungeon.workflows.phonewalks import ingest_walks
+
+    pd = state.scenario.phone_day(phone_day)
+    res = ingest_walks([pd.log], state.data_dir, SITE)
+    (w,) = res.walks
+    with SiteStore.open(state.data_dir, SITE) as store:
+        table = store.load_table(survey_id=w.survey_id)
+        truth = phone_truth_in_site(state.scenario, phone_day, table.times)
+        err = np.linalg.norm(table.positions[:, :2] - truth[:, :2], axis=1)
+        version = merge_phone_survey(store, w.survey_id)
+        meta = next(v for v in store.versions() if v["id"] == version)["meta"]
+    state.phone = PhoneRefresh(day=phone_day, survey=w.survey_id, version=version, format=pd.format,
+                               scans=w.scans, fingerprints=w.fingerprints, sigma_median_m=w.sigma_median_m,
+                               placement_error_mean_m=float(np.nanmean(err)),
+                               placement_error_median_m=float(np.nanmedian(err)),
+                               added=int(meta["added"]), superseded=int(meta["superseded"]),
+                               adopted_aps=len(meta["phone_refresh"]["adopted_aps"]),
+                               retired_aps=len(meta["phone_refresh"]["retired_aps"]))
+    return state.phone
+
+
+def stage_localize_refreshed(state: DemoState, day: int) -> dict[str, Score]:
+    """The day's queries again, against the site refreshed from the phone walk: ``default + phone refresh``."""
+    from dungeon.evaluation.metrics import summarize
+    from dungeon.fingerprints.store import SiteStore
+    from dungeon.localize.tuned import default_localizer
+
+    scans, refs, times = state.queries[day]
+    with SiteStore.open(state.data_dir, SITE, readonly=True) as store:
+        table = store.load_table()
+    est = default_localizer().fit(table).predict(scans)
+    pos = np.array([e.position if e.known else (np.nan, np.nan, np.nan) for e in est], float)
+    for ref_name, ref in refs.items():
+        name = "default + phone refresh" + ("" if ref_name == "main" else " vs true pos.")
+        state.results[day][name] = Score(stats=summarize(pos, ref), errors_3d=np.linalg.norm(pos - ref, axis=1),
+                                         times=times)
+    return state.results[day]
 
 
 def stage_report(state: DemoState, folder: Path) -> Path:
@@ -384,9 +443,11 @@ def run_demo(
     def lidar_off() -> None:
         raise StageError("--no-lidar")
 
+    phone_days = (cfg.phone_day,) if cfg.phone_refresh and len(days) > 1 and cfg.phone_day < days[-1] else ()
     ok, _ = stage("simulate", lambda: stage_simulate(state, minutes, test_minutes, fps,
                                                      rep.counter("simulate", cumulative=False), building,
-                                                     cfg.later_walks))
+                                                     cfg.later_walks, phone_days, cfg.phone_format,
+                                                     cfg.phone_minutes))
     if not ok:
         return _result(state, t0, None)
     mcfg = map_config if map_config is not None else (default_map_config(cfg.map_voxel_m) if lidar else None)
@@ -418,6 +479,13 @@ def run_demo(
             tr = rep.step(f"track day {d}")
             stage(f"track day {d}", lambda d=d: stage_track(state, d))
             tr.done()
+        last = days[-1]
+        if phone_days and last in state.queries:
+            pr = rep.step(f"phone refresh (day {phone_days[0]})")
+            done, _ = stage(f"phone refresh day {phone_days[0]}", lambda: stage_phone_refresh(state, phone_days[0]))
+            if done:
+                stage(f"localize day {last} (phone refresh)", lambda: stage_localize_refreshed(state, last))
+            pr.done()
     report = html = None
     if state.results:
         _, report = stage("report", lambda: stage_report(state, work / "report"))
@@ -435,5 +503,5 @@ def _result(state: DemoState, t0: float, report: Path | None, html: Path | None 
         seconds=round(time.perf_counter() - t0, 1), stages=list(state.stages),
         table1=dict(sorted(state.results.items())), reference=dict(state.reference), mapping=state.mapped,
         alignment=dict(state.aligned), ok=not core_failures(state.stages) and not missing and simulated,
-        html_report=html, tracking=dict(sorted(state.tracking.items())),
+        html_report=html, tracking=dict(sorted(state.tracking.items())), phone_refresh=state.phone,
     )

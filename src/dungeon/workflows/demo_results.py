@@ -108,6 +108,29 @@ class DayTracking:
 
 
 @dataclass
+class PhoneRefresh:
+    """The phone-only walk that refreshed the site before the last day: its placement and the merge."""
+
+    day: int
+    survey: int
+    version: int
+    format: str
+    scans: int
+    fingerprints: int
+    sigma_median_m: float  # the smoother's 68 % radius, median over the stored scans
+    placement_error_mean_m: float  # 2-D, against the simulator's truth
+    placement_error_median_m: float
+    added: int
+    superseded: int
+    adopted_aps: int
+    retired_aps: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON record."""
+        return asdict(self)
+
+
+@dataclass
 class DemoResult:
     """What :func:`run_demo` did: the stages, day 0's map, later days' alignment and Table 1."""
 
@@ -125,6 +148,7 @@ class DemoResult:
     paper_median_m: dict[int, float] = field(default_factory=lambda: dict(PAPER_MEDIAN))
     html_report: Path | None = None  # the site report's index.html (dungeon.reporting)
     tracking: dict[int, DayTracking] = field(default_factory=dict)  # day -> the day's walk tracked
+    phone_refresh: PhoneRefresh | None = None  # the phone-only walk merged before the last day
 
     def core_failures(self) -> list[StageRun]:
         """The failed stages that the WiFi evaluation needs (simulate, ingest day 0, localize)."""
@@ -143,6 +167,7 @@ class DemoResult:
             "paper_median_m": {str(d): v for d, v in self.paper_median_m.items()}, "ok": self.ok,
             "html_report": None if self.html_report is None else str(self.html_report),
             "tracking": {d: t.to_dict() for d, t in self.tracking.items()},
+            "phone_refresh": None if self.phone_refresh is None else self.phone_refresh.to_dict(),
         }
 
 

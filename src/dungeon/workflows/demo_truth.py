@@ -103,3 +103,18 @@ def true_scan_positions(scenario: Scenario, day: int, scans: list[dict], approx_
                 v[col[b]] = r
         out[i] = site[cand[np.argmin(np.abs(sim[cand] - v).mean(axis=1))]]
     return out
+
+
+def phone_truth_in_site(scenario: Scenario, day: int, times_phone: np.ndarray) -> np.ndarray:
+    """True site-frame positions of a phone-only walk's scans (``phoneNN/truth``) at their phone-clock
+    times: where the nearest simulated scan's RSSI was generated (NaN beyond 1 s of any)."""
+    pd = scenario.phone_day(day)
+    clock = json.loads((pd.truth / "clock.json").read_text())
+    z = np.load(pd.truth / "scans.npz")
+    t_sim = np.asarray(z["times"], float)
+    t = np.asarray(times_phone, float) - clock["phone_clock_minus_true_s"]
+    j = np.clip(np.searchsorted(t_sim, t), 1, len(t_sim) - 1)
+    j = np.where(np.abs(t - t_sim[j - 1]) <= np.abs(t_sim[j] - t), j - 1, j)
+    out = building_to_site(scenario, z["pos_building_rssi"])[j]
+    out[np.abs(t_sim[j] - t) > 1.0] = np.nan
+    return out
