@@ -122,9 +122,12 @@ def test_days_change_the_radio_map():
 
 
 def test_days_share_one_history():
-    """What changed by day 9 has still changed on day 10 (a phone walk of day 9 can refresh day 10)."""
+    """With a shared history, what changed by day 9 has still changed on day 10 (a phone walk of day 9
+    can refresh day 10)."""
+    from dungeon.simulate.radio import RadioParams
+
     b = make_building(seed=4)
-    rm = make_radio_map(b, seed=4)
+    rm = make_radio_map(b, RadioParams(shared_history=True), seed=4)
     d9, d10 = rm.on_day(9, b, seed=4), rm.on_day(10, b, seed=4)
     n = len(rm.bssids)
     gone9, gone10 = ~d9.active[:n] & rm.active, ~d10.active[:n] & rm.active

@@ -14,6 +14,7 @@ from dungeon.cli.common import (
 )
 from dungeon.errors import ConfigError
 from dungeon.simulate.building import BuildingParams
+from dungeon.simulate.radio import RadioParams
 from dungeon.simulate.scenario import ScenarioParams
 from dungeon.simulate.walker import WalkParams
 
@@ -53,6 +54,7 @@ def register(app: typer.Typer) -> None:
         drops: bool = typer.Option(True, "--drop-frames/--no-drop-frames",
                                    help="simulate missing camera records (single ones and bursts)"),
         zone: dict = Settings(ScenarioParams, {"tz": "--tz"}),
+        radio: dict = Settings(RadioParams, {"shared_history": "--shared-history/--no-shared-history"}),
         short_rows: bool = typer.Option(False, "--short-rows", help="Write 12-value rows (Android SDK < 33 phones)."),
         realism: bool = typer.Option(False, "--realism", help="Print simulated vs real statistics instead (no files)."),
         json_out: bool = JsonOpt,
@@ -74,7 +76,7 @@ def register(app: typer.Typer) -> None:
             sc = simulate_scenario(
                 out_dir, **scenario | {"days": parse_days(scenario["days"]),
                                        "phone_days": parse_days(scenario["phone_days"]) if scenario["phone_days"] else ()},
-                building=plan, walk=walking,
+                building=plan, walk=walking, radio=radio,
                 tz=zone["tz"], full_width=not short_rows, progress=ProgressCallback(p, cumulative=False),
             )
         secs = time.perf_counter() - t0

@@ -210,7 +210,7 @@ def stack_tables(parts: list[FingerprintTable]) -> FingerprintTable:
 
 
 def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePolicy,
-                  k: int = 3, fill: float = -100.0, planner=None) -> dict | None:
+                  k: int = 3, fill: float = -100.0, planner=None, trusted: np.ndarray | None = None) -> dict | None:
     """Would merging ``new`` raise the error? Held-back scans localized against both maps.
 
     Both surveys are split by area (alternate grid cells, at least four superseding radii wide so
@@ -222,7 +222,9 @@ def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePo
     older fingerprints localizing worse against the fresher map is the change itself, not damage,
     so that check then does not refuse. The deciding check is returned (``refuse`` says whether
     it refuses); None when a side has fewer than 10 scans. ``planner(base, add)`` gives a merge's
-    member ids (default: :func:`plan_merge` by ``policy``; a phone refresh passes its own).
+    member ids (default: :func:`plan_merge` by ``policy``; a phone refresh passes its own);
+    ``trusted`` (a mask over ``site``) limits the site's held-back fingerprints to those whose
+    positions and radio may judge the new survey (a phone refresh: the fresh surveyed ones).
     """
     from dungeon.localize.knn import KNNLocalizer
 
@@ -254,7 +256,7 @@ def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePo
                 "mean_change_m": round(float(diff.mean()), 4),
                 "change_se_m": round(float(diff.std(ddof=1) / np.sqrt(len(diff))), 4)}
 
-    hn, ho = held(new), held(site)
+    hn, ho = held(new), held(site) & (True if trusted is None else np.asarray(trusted, bool))
     today = compare(site, new.subset(~hn), new.subset(hn), "held-back scans of the new survey")
     older = compare(site.subset(~ho), new, site.subset(ho), "held-back fingerprints of the site")
     for c in (today, older):

@@ -16,7 +16,10 @@ version by :class:`PhoneMergePolicy`:
   (:func:`dungeon.freshness.changes.ap_changes`) is retired: the version ignores its readings in
   fingerprints older than the walk (:meth:`SiteStore.publish` ``retire``);
 - **guarded**: the held-back check of :func:`dungeon.fingerprints.merge.holdout_check` with this
-  policy's plan refuses a refresh that raises the error (ConflictError, nothing published).
+  policy's plan refuses a refresh that raises the error (ConflictError, nothing published): on the
+  walk's own held-back scans (at their estimated positions), and on the site's held-back *fresh
+  surveyed* fingerprints (less than ``lidar_fresh_days`` older than the walk: positions and radio
+  that can judge it; older ones localizing worse against a fresher map is the change itself).
 
 The version's ``meta["phone_refresh"]`` says which areas (plan-frame cells of ``cell_m``) the walk
 refreshed, how sure its placement was there (median ``sigma``), and which APs it adopted and retired;
@@ -165,7 +168,8 @@ def merge_phone_survey(store: SiteStore, survey_id: int, policy: MergePolicy | N
         return plan_phone_merge(base, np.asarray([sig[i] for i in base.ids.tolist()]), add,
                                 np.asarray([sig[i] for i in add.ids.tolist()]), policy, phone)["members"]
 
-    check = holdout_check(site, new, policy, planner=planner) if policy.validate_on_holdout else None
+    fresh = ~np.isfinite(site_sigma) & (np.nanmin(new.times) - site.times < phone.lidar_fresh_days * DAY_S)
+    check = holdout_check(site, new, policy, planner=planner, trusted=fresh) if policy.validate_on_holdout else None
     if check is not None and check["refuse"]:
         raise ConflictError(
             f"refreshing from phone survey {survey_id} would raise the error: {check['held_back']} "

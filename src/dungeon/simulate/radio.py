@@ -46,8 +46,9 @@ Received power of radio ``a`` at point ``x`` (dBm)::
   and nothing below -95 dBm is reported (the real Equad-01 table has no reading below -95 dBm).
 * Each scan sweeps 2.4 GHz channels first, then 5 GHz: a radio's reading is taken where the
   walker was at that moment (up to ~1.8 s before the scan completes), as its last-seen time says.
-* Change over days (:meth:`RadioMap.on_day`, one history per seed: what changed by day 9 has
-  still changed on day 10): transmit-power drift (a random walk, 1.5 dB x sqrt(days)),
+* Change over days (:meth:`RadioMap.on_day`; with ``shared_history`` one history per seed, so what
+  changed by day 9 has still changed on day 10, else each day's changes drawn on their own):
+  transmit-power drift (1.5 dB x sqrt(days); a random walk with ``shared_history``),
   radio-resource-management power steps of +-3/6 dB (rate 0.25/day per radio; enterprise
   controllers step power in 3 dB units), APs removed (0.05/day), added (0.01/day) and moved
   10-30 m (0.04/day), foreign devices coming and going, a per-day people/door loss per AP, and a
@@ -107,6 +108,9 @@ class RadioParams(Config):
     change_sigma_db: float = setting(8.0, help="furniture/people/doors: sigma of a field that grows in ...", ge=0)
     change_days: float = setting(6.0, help="... as sqrt(1 - exp(-d / change_days))", gt=0)
     people_loss_db: float = setting(3.0, help="per-day random body/crowd/door loss per AP (half-normal sigma)", ge=0)
+    shared_history: bool = setting(False, help="one history of changes per seed: what was removed, moved or "
+                                   "stepped by day 9 stays so on day 10 (a phone walk of day 9 can refresh "
+                                   "day 10); off: each day draws its changes on its own (the tuned realism)")
 
 
 @dataclass
@@ -218,6 +222,8 @@ class RadioMap:
         if day <= 0:
             return self
         p = self.params
+        if not p.shared_history:
+            return self._on_day_drawn(day, building, seed)
         rng = np.random.default_rng([seed, int(round(day * 1000)), 77])  # this day's own: crowds, doors
         life = np.random.default_rng([seed, 77, 1])  # the building's history: the same on every day
         R, P = len(self.bssids), len(self.ap_pos)
@@ -256,6 +262,43 @@ class RadioMap:
         n_add = int(np.searchsorted(np.cumsum(gaps), day, side="right"))
         for k in range(n_add):
             new = _add_aps(new, building, np.random.default_rng([seed, 77, 4, k]), 1, kind="room")
+        return new
+
+    def _on_day_drawn(self, day: float, building: Building, seed: int) -> "RadioMap":
+        """``on_day`` with each day's changes drawn on their own (``shared_history`` off)."""
+        p = self.params
+        rng = np.random.default_rng([seed, int(round(day * 1000)), 77])
+        R = len(self.bssids)
+        tx = self.tx + rng.normal(0, p.tx_drift_db_per_sqrt_day * np.sqrt(day), R)
+        steps = rng.random(R) < 1 - np.exp(-p.rrm_rate_per_day * day)
+        tx = tx + steps * rng.choice([-6.0, -3.0, 3.0, 6.0], R)
+        # physical APs removed / moved
+        P = len(self.ap_pos)
+        infra = np.array([k != "foreign" for k in self.ap_kind])
+        removed = rng.random(P) < 1 - np.exp(-p.remove_rate_per_day * day)
+        moved = (rng.random(P) < 1 - np.exp(-p.move_rate_per_day * day)) & ~removed
+        ap_pos = self.ap_pos.copy()
+        if moved.any():
+            ang = rng.uniform(0, 2 * np.pi, moved.sum())
+            dist = rng.uniform(*p.move_distance_m, moved.sum())
+            ap_pos[moved, 0] = np.clip(ap_pos[moved, 0] + dist * np.cos(ang), 0.5, building.params.width - 0.5)
+            ap_pos[moved, 1] = np.clip(ap_pos[moved, 1] + dist * np.sin(ang), 0.5, building.params.depth - 0.5)
+        active = self.active & ~removed[self.phys]
+        # foreign APs come and go more (phones, hotspots): half of them replaced per ~10 days
+        foreign_gone = (rng.random(P) < 1 - np.exp(-0.07 * day)) & ~infra
+        active &= ~foreign_gone[self.phys]
+        new = replace(
+            self,
+            tx=tx,
+            active=active,
+            ap_pos=ap_pos,
+            env_mix=float(np.sqrt(1 - np.exp(-day / p.change_days))),
+            extra_loss=np.abs(rng.normal(0, p.people_loss_db, P)),
+            day=float(day),
+        )
+        n_add = rng.poisson(p.add_rate_per_day * day * infra.sum())
+        if n_add:
+            new = _add_aps(new, building, rng, n_add, kind="room")
         return new
 
     def aps_json(self, building: Building) -> list[dict]:

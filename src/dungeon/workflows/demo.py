@@ -115,6 +115,7 @@ def stage_simulate(state: DemoState, minutes: float, test_minutes: float, fps: f
     state.scenario = simulate_scenario(
         state.work / "scenario", seed=state.seed, days=state.days, minutes=minutes, test_minutes=test_minutes,
         building=building, walk={"fps": fps}, tz=TZ, progress=progress, later_walks=later_walks,
+        radio={"shared_history": True},  # one history of changes: day 9's radio is day 10's but a day younger
         phone_days=phone_days, phone_format=phone_format, phone_minutes=phone_minutes,
     )
     return state.scenario

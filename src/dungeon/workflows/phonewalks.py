@@ -123,14 +123,15 @@ def place_on_site(store: SiteStore, walks: Sequence[Any], config: WalkIngestConf
         walk = WalkInput.with_motion(tr.name, table.times, np.full((len(table), 3), np.nan), table.scans(), imu)
         floor = walk_floor(tr)
         if floor is not None and known_floors and floor not in known_floors:
-            raise WalkRefused("unknown_floor", f"the walker marked floor {floor}: site {store.site!r} has "
+            raise WalkRefused("unknown_floor", f"cannot place the walk (unknown floor): the walker marked floor {floor}: site {store.site!r} has "
                               f"fingerprints on floors {known_floors} only", path=tr.path, field="floor")
         if floor is not None and not known_floors:
             floor = None  # the site does not number its floors: one map
         try:
             out.append(place_walk(walk, loc, walls or None, cfg.place, floor=floor))
         except WalkRefused as exc:
-            raise WalkRefused(exc.reason, exc.message, path=tr.path, field=exc.field) from None
+            raise WalkRefused(exc.reason, f"cannot place the walk ({exc.reason.replace('_', ' ')}): {exc.message}",
+                              path=tr.path, field=exc.field) from None
         if progress is not None:
             progress(k + 1, len(walks))
     return out
