@@ -197,6 +197,16 @@ def test_phone_refresh_merge(lab, placed, capsys):
     installed = set(d9.bssids[len(rm.bssids):])
     assert set(meta["phone_refresh"]["adopted_aps"]) & installed
     assert meta["phone_refresh"]["areas"] and meta["phone_refresh"]["sigma_median_m"] > 0
+    # health and the site report say which areas the phone walk refreshed and how sure it was
+    rep_dir = lab["root"] / "health"
+    assert main(["health", "--site", SITE, "--data-dir", str(lab["data"]), "--report", str(rep_dir)]) == 0
+    text = (rep_dir / "report.md").read_text()
+    assert "## Areas refreshed by phone walks" in text and f"| {out['version']} | {sid} |" in text
+    assert "refreshed by phone walk" in capsys.readouterr().out
+    site_dir = lab["root"] / "site-report"
+    assert main(["report", "--site", SITE, "--data-dir", str(lab["data"]), "--out", str(site_dir)]) == 0
+    page = next(site_dir.rglob("index.html")).read_text()
+    assert "Areas refreshed by phone walks" in page and "phone-only walk: estimated positions" in page
 
 
 def test_refresh_that_raises_the_error_is_refused(lab, tmp_path):

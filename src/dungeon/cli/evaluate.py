@@ -48,7 +48,7 @@ def make_localizer(paper: bool, k: Optional[int], fill: Optional[float], p: Opti
 def evaluate(
     train: Optional[Path] = typer.Option(None, "--train", help="Database file (fingerprint table)."),
     test: Optional[Path] = typer.Option(None, "--test", help="Test file: queries with true positions."),
-    walks: Optional[Path] = typer.Option(None, "--walks", help="A floor folder of walks (MS traces): every --test-every-th walk (start-time order) tests, the rest is the database."),
+    walks: Optional[Path] = typer.Option(None, "--walks", help="A floor folder of walks (MS traces, or GetSensorData logs with --format getsensordata): every --test-every-th walk (start-time order) tests, the rest is the database."),
     test_every: int = typer.Option(5, "--test-every", help="With --walks: every n-th walk is a test walk."),
     fmt: Optional[str] = typer.Option(None, "--format", help="Reader format (guessed when omitted), e.g. uji, ms-trace."),
     k: Optional[int] = typer.Option(None, "--k", help="Neighbours (any configuration option: a plain k-NN on dBm instead of the self-tuned default)."),
@@ -87,8 +87,9 @@ def evaluate(
         raise ConfigError("--test FILE is needed with --train or --site", field="test")
     if walks is not None and test is not None:
         raise ConfigError("--walks splits the floor itself: leave out --test", field="test")
-    if walks is not None and fmt not in (None, "ms-trace"):
-        raise ConfigError(f"--walks reads MS-format traces: --format {fmt!r} is not supported with it", field="format")
+    if walks is not None and fmt not in (None, "ms-trace", "getsensordata"):
+        raise ConfigError(f"--walks reads walks (ms-trace or getsensordata): --format {fmt!r} is not supported with it",
+                          field="format")
     if phone_refresh:
         if walks is None:
             raise ConfigError("--phone-refresh needs --walks FLOOR_DIR", field="phone-refresh")
@@ -103,7 +104,7 @@ def evaluate(
         if walks is not None:
             from dungeon.evaluation.protocols import floor_walks
 
-            db, tst = floor_walks(walks, test_every)
+            db, tst = floor_walks(walks, test_every, fmt or "ms-trace")
         elif site is not None:
             from dungeon.fingerprints.store import SiteStore
 

@@ -71,6 +71,10 @@ def health(
               + (f", survey {s['survey']}" if "survey" in s else "")
               + f" — {s['scans']} scans, median {fmt_value(s['median_m'])} m, p75 {fmt_value(s['p75_m'])} m,"
               f" floor hit {fmt_value(s['floor_hit_rate'], 3)}")
+    for r in s.get("phone_refreshes") or []:
+        out.print(f"refreshed by phone walk (survey {r['survey']}, version {r['version']}): {len(r['areas'])} areas, "
+                  f"placement 68 % radius median {fmt_value(r['sigma_median_m'])} m, "
+                  f"+{len(r['adopted_aps'])} APs adopted, {len(r['retired_aps'])} retired", highlight=False)
     ch = rep.changed_aps()
     t = Table(title=f"Changed access points ({len(ch)})")
     t.add_column("BSSID", no_wrap=True, min_width=17)

@@ -11,7 +11,7 @@ from dungeon.cli.common import JsonOpt, ProgressCallback, out, print_json, progr
 from dungeon.errors import ConfigError
 from dungeon.tracking.replay import ReplayConfig
 
-FORMATS = ("ms-trace",)
+FORMATS = ("ms-trace", "getsensordata")
 ROWS = (("per_scan", "per scan (localizer)"), ("tracked_wifi_only", "tracked, WiFi only (Kalman)"),
         ("tracked", "tracked (motion + walls + WiFi)"), ("tracked_smoothed", "tracked, fixed-lag smoothed"),
         ("smoothed", "smoothed (whole walk, offline)"))
@@ -19,7 +19,7 @@ ROWS = (("per_scan", "per scan (localizer)"), ("tracked_wifi_only", "tracked, Wi
 
 def replay(
     floor_dir: Path = typer.Argument(..., help="A floor folder (MS Indoor 2020: site1/F1 with path_data_files/)."),
-    fmt: str = typer.Option("ms-trace", "--format", help="Layout of FLOOR_DIR: ms-trace."),
+    fmt: str = typer.Option("ms-trace", "--format", help="Layout of FLOOR_DIR: ms-trace, or getsensordata (a folder of GetSensorData logs)."),
     test_every: int = setting_option(ReplayConfig, "test_every", "--test-every"),
     fresh_within: float = setting_option(ReplayConfig, "fresh_within_s", "--fresh-within"),
     smoother_lag: Optional[float] = typer.Option(None, "--smoother-lag",
@@ -47,7 +47,7 @@ def replay(
         if as_json:
             bars.stop()
         result = replay_ms_floor(floor_dir, cfg, progress=None if as_json else ProgressCallback(bars),
-                                 validation=validate)
+                                 validation=validate, fmt=fmt)
     summary = result.summary()
     if report is not None:
         from dungeon.tracking.report import write_replay_report

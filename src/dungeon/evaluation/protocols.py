@@ -174,11 +174,12 @@ def ms_split(table: Any) -> np.ndarray:
     return walk_split(table, 5)
 
 
-def floor_walks(folder: str | Path, test_every: int = 5) -> tuple[Any, Any]:
-    """(database, test walks) of a floor folder of MS-format traces (:func:`walk_split`)."""
-    from dungeon.recordings.ms_trace import MsTraceReader
+def floor_walks(folder: str | Path, test_every: int = 5, fmt: str = "ms-trace") -> tuple[Any, Any]:
+    """(database, test walks) of a floor folder of walks (:func:`walk_split`): MS-format traces, or
+    GetSensorData logs (``fmt="getsensordata"``)."""
+    from dungeon.recordings.base import get_reader
 
-    table = MsTraceReader().read(Path(folder)).to_fingerprints(fresh_within_s=2.0)
+    table = get_reader(fmt).read(Path(folder)).to_fingerprints(fresh_within_s=2.0)
     table.meta.setdefault("source", str(folder))
     test = walk_split(table, test_every)
     return table.subset(~test), table.subset(test)

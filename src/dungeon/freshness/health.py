@@ -47,8 +47,8 @@ def comparison(store: SiteStore, survey_id: int | None = None) -> tuple[Fingerpr
     members = store.members()
     if survey_id is None:
         for s in reversed(store.surveys()):
-            if s["frame"] != "site" or not s["fingerprints"]:
-                continue
+            if s["frame"] != "site" or not s["fingerprints"] or s.get("kind") == "phone":
+                continue  # a phone walk's positions are estimated: not a reference to judge the site by
             ids = store.load_table(survey_id=s["id"]).ids
             merged = merged_version_of(store, s["id"])
             if not np.isin(ids, members).any() or (merged and merged["meta"].get("base_version") is not None):
@@ -119,6 +119,9 @@ def site_health(store: SiteStore, survey_id: int | None = None, params: ChangePa
     report = detect_changes(site, new, params) if new is not None else self_check(site, params)
     report.summary.update(how)
     report.summary.update(frame="plan" if rot else "site", rotation_deg=round(rot, 4))
+    from dungeon.freshness.phone_refresh import phone_refreshes
+
+    report.summary["phone_refreshes"] = phone_refreshes(store, how.get("version"))
     return report, how
 
 
@@ -239,5 +242,23 @@ def write_report(report: ChangeReport, store: SiteStore, out: str | Path, site: 
     for a in report.ranked_areas()[:top]:
         lines.append(f"| {a.rank} | {a.label} | {a.scans} | {a.expected_m} | {a.age_days} |")
     lines += ["", "![expected error per area](heatmap.png)", ""]
+    lines += phone_refresh_lines(report.summary.get("phone_refreshes") or [])
     files["markdown"].write_text("\n".join(lines))
     return files
+
+
+def phone_refresh_lines(refreshes: list[dict]) -> list[str]:
+    """Markdown of the areas phone-only walks refreshed (site-frame cells) and how sure their placement was."""
+    if not refreshes:
+        return []
+    lines = ["## Areas refreshed by phone walks", "",
+             "| version | survey | area (site frame, m) | floor | fingerprints | placement 68 % radius, median (m) |",
+             "|---|---|---|---|---|---|"]
+    for r in refreshes:
+        for a in r["areas"]:
+            lines.append(f"| {r['version']} | {r['survey']} | x {a['x0']:g}..{a['x0'] + a['size_m']:g}, "
+                         f"y {a['y0']:g}..{a['y0'] + a['size_m']:g} | {floor_label(a['floor'])} | {a['fingerprints']} | "
+                         f"{a['sigma_median_m']} |")
+    lines += ["", "Adopted / retired APs: " + "; ".join(
+        f"version {r['version']}: +{len(r['adopted_aps'])} / -{len(r['retired_aps'])}" for r in refreshes), ""]
+    return lines

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from dungeon.errors import DungeonError, NotFoundError
+from dungeon.freshness.phone_refresh import phone_refreshes
 from dungeon.reporting.model import (AlignmentOverlay, BreakMark, Coverage, LoopMark, MappingDiagnostics,
                                      SiteReport, SurveyRow)
 from dungeon.reporting.table1 import day_of, site_start, site_table1
@@ -50,7 +51,7 @@ def build_site_report(store: Any, *, hole_radius_m: float = 3.0, table1: bool = 
         site=store.site, created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         current_version=store.current_version(), plan=_plan_info(plans, _site_floors(store)), surveys=rows, versions=versions,
         table1=t1, mapping=mapping, alignments=alignments, coverage=_coverage(store, plans, hole_radius_m),
-        health=_health(store, notes), notes=notes,
+        health=_health(store, notes), notes=notes, phone_refreshes=phone_refreshes(store),
     )
 
 
@@ -60,6 +61,9 @@ def _surveys(surveys: list[dict], t0: float | None) -> list[SurveyRow]:
         al = (s.get("meta") or {}).get("alignment")
         if s["frame"] != "site":
             status = "own frame: not aligned"
+        elif s.get("kind") == "phone":
+            pl = (s.get("meta") or {}).get("placement") or {}
+            status = f"phone-only walk: estimated positions (68 % radius median {pl.get('sigma_median_m', '?')} m)"
         elif al:
             status = f"aligned (fitness {al.get('fitness', float('nan')):.2f}, {al.get('decided_by', '?')})"
         elif i == 0 or not s.get("transform"):

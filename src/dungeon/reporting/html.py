@@ -136,6 +136,13 @@ def render_html(rep: SiteReport, files: dict[str, Path]) -> str:
         parts.append(_table(["rank", "area", "scans", "expected (m)", "p75 (m)", "age (days)"],
                             [[a.rank, a.label, a.scans, fmt(a.expected_m), fmt(a.p75_m), fmt(a.age_days, 1)]
                              for a in rep.health.ranked_areas()[:10]]))
+    if rep.phone_refreshes:
+        parts.append("<h2 id='phone'>Areas refreshed by phone walks</h2>" + _table(
+            ["version", "survey", "area (site frame, m)", "floor", "fingerprints", "placement 68 % radius, median (m)"],
+            [[r["version"], r["survey"], f"x {a['x0']:g}..{a['x0'] + a['size_m']:g}, y {a['y0']:g}..{a['y0'] + a['size_m']:g}",
+              a["floor"], a["fingerprints"], fmt(a["sigma_median_m"])] for r in rep.phone_refreshes for a in r["areas"]])
+            + "<p>" + _e("; ".join(f"version {r['version']}: {len(r['adopted_aps'])} APs adopted, "
+                                   f"{len(r['retired_aps'])} retired" for r in rep.phone_refreshes)) + "</p>")
     parts.append("<h2 id='plan'>Floor plan (as the map page shows it)</h2>")
     parts.append(_figure("floorplan", files, "The site's floor plan: walls, seen floor, grid, scale bar, site axes"))
     if rep.notes:

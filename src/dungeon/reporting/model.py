@@ -151,6 +151,7 @@ class SiteReport:
     health: Any  # dungeon.freshness.changes.ChangeReport, or None
     notes: list[str] = field(default_factory=list)  # what could not be shown, and why
     figures: dict[str, str] = field(default_factory=dict)  # figure name -> PNG file name
+    phone_refreshes: list[dict[str, Any]] = field(default_factory=list)  # dungeon.freshness.phone_refresh
 
     def to_dict(self) -> dict[str, Any]:
         """The report.json object."""
@@ -161,4 +162,5 @@ class SiteReport:
             "alignments": [a.to_dict() for a in self.alignments],
             "coverage": None if self.coverage is None else self.coverage.to_dict(),
             "health": None if self.health is None else self.health.to_dict(), "notes": list(self.notes), "figures": dict(self.figures),
+            "phone_refreshes": list(self.phone_refreshes),
         }

@@ -273,23 +273,32 @@ def default_localizer() -> Any:
 
 
 def replay_ms_floor(folder: str | Path, config: ReplayConfig | None = None, *, progress: Progress = None,
-                    walk_filter: Callable[[int, Any], bool] | None = None, validation: bool = False) -> ReplayResult:
-    """Replay the test walks of an MS floor folder (see the module docstring).
+                    walk_filter: Callable[[int, Any], bool] | None = None, validation: bool = False,
+                    fmt: str = "ms-trace") -> ReplayResult:
+    """Replay the test walks of an MS floor folder (see the module docstring); ``fmt`` ``getsensordata``:
+    a folder of GetSensorData logs, one walk each (waypoints from their POSI marks; walls only where the
+    folder has an MS ``floor_info.json``).
 
     ``validation`` replays the database walks instead, split among themselves the same way (the
     test walks are not read at all): the figures to choose settings by. ``walk_filter(i, trace)``
     keeps only some test walks (tests keep a few).
     """
-    from dungeon.recordings.ms_trace import MsTraceReader, MsTraceSet
+    from dataclasses import replace
+
+    from dungeon.recordings.base import get_reader
 
     cfg = config or ReplayConfig()
     folder = Path(folder)
-    reader = MsTraceReader()
-    if not reader.sniff(folder):
-        raise InputError("expected an MS floor folder with path_data_files/ (e.g. site1/F1)", path=folder)
+    reader = get_reader(fmt)
+    if fmt not in ("ms-trace", "getsensordata"):
+        raise InputError(f"--format {fmt}: expected ms-trace or getsensordata walks", path=folder, field="format")
+    if not (folder.is_dir() and reader.sniff(folder)):
+        raise InputError("expected an MS floor folder with path_data_files/ (e.g. site1/F1)" if fmt == "ms-trace"
+                         else "expected a folder of GetSensorData .txt logs (one walk each)", path=folder)
     say = progress or (lambda *_: None)
     say("reading traces", 0, 1)
-    traces = reader.read(folder).traces
+    walks = reader.read(folder)
+    traces = walks.traces
     test = test_walks(len(traces), cfg.test_every)
     if validation:  # the database walks alone, split again: for choosing settings without the test walks
         traces = [tr for tr, is_test in zip(traces, test) if not is_test]
@@ -302,7 +311,7 @@ def replay_ms_floor(folder: str | Path, config: ReplayConfig | None = None, *, p
         raise InputError(f"{len(traces)} traces give {len(train)} database and {len(tests)} test walks: "
                          "expected at least one of each", path=folder)
     say("fitting the localizer", 0, 1)
-    loc = default_localizer().fit(MsTraceSet(folder, train).to_fingerprints(fresh_within_s=cfg.fresh_within_s))
+    loc = default_localizer().fit(replace(walks, traces=train).to_fingerprints(fresh_within_s=cfg.fresh_within_s))
     calib = MotionCalibration(0)
     if cfg.calibrate and cfg.use_motion:
         say("calibrating motion", 0, 1)
