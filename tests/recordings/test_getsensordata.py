@@ -35,9 +35,11 @@ def test_simulated_log_reads_as_a_walk(phone_walk):
     (w,) = walks.traces
     truth = np.load(day.truth / "scans.npz")
     clock = json.loads((day.truth / "clock.json").read_text())
-    # one scan per simulated scan, on the phone's clock (true + offset), readings as heard
+    # one scan per simulated scan, on the phone's clock (true + offset) at its readings' median hearing
+    # (the simulated sweep hears 2.4 GHz radios 1.5-1.8 s and 5 GHz ones 0-1.4 s before the scan ends)
     assert len(w.scans) == len(truth["times"])
-    assert np.allclose([s.time for s in w.scans], truth["times"] + clock["phone_clock_minus_true_s"], atol=2e-3)
+    lag = truth["times"] + clock["phone_clock_minus_true_s"] - np.array([s.time for s in w.scans])
+    assert np.all((lag >= 0.0) & (lag <= 1.81))
     heard = [int(np.isfinite(r).sum()) for r in truth["rssi"]]
     assert [len(s.readings) for s in w.scans] == heard
     # POSI marks: the shape of the true walk (distances between marks) in local metres, first mark at 0
@@ -63,11 +65,12 @@ def test_same_walk_in_both_formats(phone_walk):
     g = read(phone_walk["getsensordata"].log, "getsensordata").to_fingerprints()
     m = read(phone_walk["ms-trace"].log, "ms-trace").to_fingerprints()
     assert len(g) == len(m)
-    assert np.allclose(g.times, m.times, atol=2e-3)
-    # local tangent plane vs building metres: same distances along the walk
-    dg = np.linalg.norm(np.diff(g.positions[:, :2], axis=0), axis=1)
-    dm = np.linalg.norm(np.diff(m.positions[:, :2], axis=0), axis=1)
-    assert np.abs(dg - dm).max() < 0.05
+    assert np.all((m.times - g.times >= 0.0) & (m.times - g.times <= 1.81))  # scan's end vs its median hearing
+    # local tangent plane vs building metres: the same marks, the same distances between any two
+    gw, mw = read(phone_walk["getsensordata"].log).traces[0], read(phone_walk["ms-trace"].log).traces[0]
+    dg = np.linalg.norm(gw.waypoints[1][:, None] - gw.waypoints[1][None], axis=2)
+    dm = np.linalg.norm(mw.waypoints[1][:, None] - mw.waypoints[1][None], axis=2)
+    assert dg.shape == dm.shape and np.abs(dg - dm).max() < 0.02
 
 
 def test_tangent_plane_and_dates():
@@ -92,14 +95,14 @@ def test_hand_written_log(tmp_path):
     body += ("WIFI;0.500;1000.10;eduroam;AA:BB:CC:DD:EE:01;2412;-61\n"
              "WIFI;0.500;1000.45;some;thing;aa:bb:cc:dd:ee:02;5180;-70\n"  # an SSID holding ';'
              "WIFI;0.500;996.00;old;aa:bb:cc:dd:ee:03;2437;-80\n"  # cached: 4.45 s older than the scan's newest
-             "POSI;0.200;1;40.0;-3.0;1;CAR\nPOSI;1.800;2;40.0001;-3.0;2;CAR\n"
+             "POSI;0.100;1;40.0;-3.0;1;CAR\nPOSI;1.800;2;40.0001;-3.0;2;CAR\n"
              "BLE4;0.3;iBeacon;aa:bb;-70;0;1;2;uuid\n")
     (w,) = read(_log(tmp_path, body)).traces
     (scan,) = w.scans
-    assert scan.time == pytest.approx(1686729658.5)
+    assert scan.time == pytest.approx(1686729658.5 - 0.35)  # the median hearing (0.35 s before the newest)
     rs = {r.bssid: r for r in scan.readings}
     assert rs["aa:bb:cc:dd:ee:02"].ssid == "some;thing" and rs["aa:bb:cc:dd:ee:02"].freq == 5180
-    assert scan.time - rs["aa:bb:cc:dd:ee:03"].last_seen == pytest.approx(4.45)
+    assert rs["aa:bb:cc:dd:ee:02"].last_seen - rs["aa:bb:cc:dd:ee:03"].last_seen == pytest.approx(4.45)
     assert w.floors == [1, 2]
     assert w.floors_at(np.array([1686729658.3e3, 1686729659.7e3])).tolist() == [1, 2]
     table = read(tmp_path / "logfile_2023_06_14.txt").to_fingerprints(fresh_within_s=2.0)

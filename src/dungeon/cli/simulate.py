@@ -42,7 +42,8 @@ def register(app: typer.Typer) -> None:
         out_dir: Optional[Path] = typer.Option(None, "--out", help="Folder to write dayNN/ folders into."),
         scenario: dict = Settings(ScenarioParams, {
             "seed": "--seed", "days": "--days", "minutes": "--minutes", "test_minutes": "--test-minutes",
-            "later_walks": "--later-walks", "phone_days": "--phone-days", "phone_format": "--phone-format"}),
+            "later_walks": "--later-walks", "phone_days": "--phone-days", "phone_format": "--phone-format",
+            "phone_log": "--phone-log/--no-phone-log"}),
         building: dict = Settings(BuildingParams, {"width": "--width", "depth": "--depth", "floors": "--floors"}),
         corridors_x: Optional[int] = typer.Option(
             None, "--corridors-x", help="Corridors running along x (default: 2, fewer if the footprint is small)."),

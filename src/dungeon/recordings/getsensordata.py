@@ -6,9 +6,11 @@ the log's start). A log becomes the walk type the MS trace reader yields
 and ingest take either:
 
 - **times**: UTC = the ``Date of creation`` (its GMT offset applied) + AppTimestamp;
-- **WiFi scans**: the ``WIFI`` lines sharing one AppTimestamp; a reading's ``last_seen`` is the
-  scan time less how much older its SensorTimeStamp is than the scan's newest one (so readings
-  the phone cached from an earlier sweep are dropped by the usual freshness window);
+- **WiFi scans**: the ``WIFI`` lines sharing one AppTimestamp; a reading's ``last_seen`` is that
+  AppTimestamp less how much older its SensorTimeStamp is than the scan's newest one (so readings
+  the phone cached from an earlier sweep are dropped by the usual freshness window); the scan's
+  time is its readings' median ``last_seen``, as the WiFi CSV reader's (where the radio heard them,
+  about a second before the app logged the scan);
 - **waypoints**: the ``POSI`` marks; latitude/longitude become metres in a **local East-North-Up
   tangent plane** (WGS-84) whose origin is the first mark of the set's earliest log (every log of
   a folder shares it; ``origin=(lat, lon)`` fixes another), x east, y north; the mark's floor ID
@@ -21,6 +23,7 @@ and ingest take either:
 
 A log without inertial rows, without its creation date, or with a malformed line is refused
 naming the line. Other record types (``PRES``, ``GNSS``, ``BLE4``, ...) are skipped.
+:meth:`GsdWalk.as_capture` gives the log's WiFi as the WiFi side of a LiDAR survey.
 """
 
 from __future__ import annotations
@@ -116,6 +119,17 @@ class GsdWalk(MsTrace):
         if len(wt) > 1:
             j = np.where(np.abs(t - wt[j - 1]) <= np.abs(wt[j] - t), j - 1, j)
         return self.waypoint_floors[j]
+
+    def as_capture(self) -> Any:
+        """The log's WiFi as a :class:`~dungeon.recordings.wifi_csv.WifiCapture` (the WiFi side of a LiDAR
+        survey: ``dungeon ingest --wifi LOG``): each scan one tick, times already UTC (the log's GMT
+        offset), the creation date's whole second the clock's uncertainty."""
+        from dungeon.recordings.wifi_csv import WifiCapture
+
+        scans = list(self.scans)
+        return WifiCapture(path=Path(self.path), tz="UTC", width=0, ticks=scans, scans=scans,
+                           rows={"ticks": len(scans), "blank_lines": 0, "format": "getsensordata"},
+                           boot_offset_s=float("nan"), boot_offset_uncertainty_s=1.0, freqs=dict(self.freqs))
 
     @property
     def floors(self) -> list[int]:
@@ -256,8 +270,8 @@ def _walk(p: Path, start: float, model: list[str], imu: dict, wifi: dict, wifi_o
         lines = wifi[app]
         newest = max(x[0] for x in lines)
         t = start + app
-        scans.append(Scan(time=t, device=device, readings=tuple(
-            Reading(b, rss, ssid, freq, t - (newest - s)) for s, b, ssid, freq, rss in lines)))
+        readings = tuple(Reading(b, rss, ssid, freq, t - (newest - s)) for s, b, ssid, freq, rss in lines)
+        scans.append(Scan(time=float(np.median([r.last_seen for r in readings])), device=device, readings=readings))
     marks.sort(key=lambda m: m[0])
     times = [start + app for app in wifi_order] + [start + m[0] for m in marks]
     end = max([*times, *(float(v[0][-1]) / 1000.0 for v in rows.values())])

@@ -181,6 +181,29 @@ def write_ms_trace(path: Path, *, phone_off: float, imu: PhoneImu, scan_times: n
     return path
 
 
+def write_walk_log(folder: Path, day: int, w: Any, imu: PhoneImu, seed: int, north: float, keep: np.ndarray, *,
+                   fmt: str = "getsensordata", tz: str = DEFAULT_TZ) -> tuple[Path, np.ndarray, np.ndarray, float]:
+    """One walk's phone log in ``folder``: its scans ``keep``, IMU and POSI marks; (path, mark times,
+    marks in building metres, the log's start on the phone clock)."""
+    st, rssi = w.scan_times[keep], w.rssi[keep]
+    mt = mark_times(float(imu.times[0]), float(imu.times[-1]), np.random.default_rng([seed, day, 22]))
+    mxy = np.column_stack([np.interp(mt, w.frame_times, w.walk.pos_b[:, k]) for k in range(2)])
+    log_start = math.floor(float(min(imu.times[0], st[0] if len(st) else imu.times[0])) + w.phone_off) - 1.0
+    radio = w.radio
+    stamp = datetime.fromtimestamp(log_start, timezone.utc).strftime("%Y%m%d_%H%M%S")
+    if fmt == "getsensordata":
+        log = write_getsensordata(
+            folder / f"logfile_{stamp}.txt", log_start=log_start, phone_off=w.phone_off, phone_boot=w.phone_boot,
+            imu=imu, scan_times=st, rssi=rssi, bssids=radio.bssids, ssids=radio.ssids, freqs=radio.freqs,
+            dwell=w.dwell, marks_t=mt, marks_latlon=enu_to_latlon(building_to_enu(mxy, north)),
+            floor=int(w.walk.floor), rng=np.random.default_rng([seed, day, 23]), tz=tz)
+    else:
+        log = write_ms_trace(folder / f"trace_{stamp}.txt", phone_off=w.phone_off, imu=imu, scan_times=st, rssi=rssi,
+                             bssids=radio.bssids, ssids=radio.ssids, freqs=radio.freqs, dwell=w.dwell,
+                             marks_t=mt, marks_xy=mxy)
+    return log, mt, mxy, log_start
+
+
 def write_phone_day(out: Path, day: int, building: Any, w: Any, seed: int, *, fmt: str = "getsensordata",
                     tz: str = DEFAULT_TZ) -> PhoneDay:
     """Write one phone-only walk of day ``day`` (``w``: its :class:`dungeon.simulate.scenario.WifiWalk`)."""
@@ -194,22 +217,8 @@ def write_phone_day(out: Path, day: int, building: Any, w: Any, seed: int, *, fm
     north = float(np.random.default_rng([seed, 8]).uniform(0.0, 360.0))  # the building's, as the LiDAR days'
     imu = phone_imu(w.frame_times, w.walk.pos_b, np.random.default_rng([seed, day, 7]), north_deg=north)
     keep = (w.scan_times >= imu.times[0]) & (w.scan_times <= imu.times[-1])  # the phone records while walking
-    st, rssi = w.scan_times[keep], w.rssi[keep]
-    mt = mark_times(float(imu.times[0]), float(imu.times[-1]), np.random.default_rng([seed, day, 22]))
-    mxy = np.column_stack([np.interp(mt, w.frame_times, w.walk.pos_b[:, k]) for k in range(2)])
-    log_start = math.floor(float(imu.times[0]) + w.phone_off) - 1.0
-    radio = w.radio
-    stamp = datetime.fromtimestamp(log_start, timezone.utc).strftime("%Y%m%d_%H%M%S")
-    if fmt == "getsensordata":
-        log = write_getsensordata(
-            folder / f"logfile_{stamp}.txt", log_start=log_start, phone_off=w.phone_off, phone_boot=w.phone_boot,
-            imu=imu, scan_times=st, rssi=rssi, bssids=radio.bssids, ssids=radio.ssids, freqs=radio.freqs,
-            dwell=w.dwell, marks_t=mt, marks_latlon=enu_to_latlon(building_to_enu(mxy, north)),
-            floor=int(w.walk.floor), rng=np.random.default_rng([seed, day, 23]), tz=tz)
-    else:
-        log = write_ms_trace(folder / f"trace_{stamp}.txt", phone_off=w.phone_off, imu=imu, scan_times=st, rssi=rssi,
-                             bssids=radio.bssids, ssids=radio.ssids, freqs=radio.freqs, dwell=w.dwell,
-                             marks_t=mt, marks_xy=mxy)
+    log, mt, mxy, log_start = write_walk_log(folder, day, w, imu, seed, north, keep, fmt=fmt, tz=tz)
+    st, rssi, radio = w.scan_times[keep], w.rssi[keep], w.radio
     spos = w.scan_pos[keep]
     rpos = w.rssi_pos[keep] if w.rssi_pos is not None else spos
     np.savez_compressed(truth / "scans.npz", times=st, pos_building=spos, pos_building_rssi=rpos, rssi=rssi,

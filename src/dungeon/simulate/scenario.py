@@ -35,7 +35,7 @@ from dungeon.config import DEFAULT_TZ
 from dungeon.config import Config, setting
 from dungeon.errors import ConfigError, NotFoundError
 from dungeon.simulate.building import Building, BuildingParams, make_building
-from dungeon.simulate.phone import PhoneDay, write_phone_day
+from dungeon.simulate.phone import PhoneDay, write_phone_day, write_walk_log
 from dungeon.simulate.radio import RadioMap, RadioParams, make_radio_map, radio_params_json
 from dungeon.simulate.walker import Walk, WalkParams, simulate_walk, surveyed_edges
 from dungeon.simulate.writers import recording_id, scan_times, write_multiscan, write_wifi_csv
@@ -171,8 +171,10 @@ def simulate_day(
     device_offset_db: float = 0.0,
     progress: Callable[[int], None] | None = None,
     allowed: frozenset[tuple[int, int]] | None = None,
+    phone_log: bool = False,
 ) -> DayOutput:
-    """Simulate and write one day's walk (WiFi CSV, MultiScan folder, truth/)."""
+    """Simulate and write one day's walk (WiFi CSV, MultiScan folder, truth/; with ``phone_log`` also
+    the phone's WiFi + IMU as a GetSensorData ``logfile_*.txt``)."""
     rng = np.random.default_rng([seed, day, 1])
     folder = out / f"day{day:02d}"
     if folder.exists():
@@ -190,12 +192,15 @@ def simulate_day(
         phone_clock_offset_s=phone_off, phone_boot_epoch=phone_boot, full_width=full_width,
         tick_rng=np.random.default_rng([seed, day, 5]), dwell=w.dwell,
     )
-    if day > 0:  # test walks: the walker's phone IMU beside the capture, MS trace rows (dungeon.simulate.imu)
+    if day > 0 or phone_log:  # the walker's phone IMU (dungeon.simulate.imu)
         from dungeon.simulate.imu import imu_path, phone_imu, write_ms_imu
 
-        imu = phone_imu(T, walk.pos_b, np.random.default_rng([seed, day, 7]),
-                        north_deg=float(np.random.default_rng([seed, 8]).uniform(0.0, 360.0)))
-        write_ms_imu(imu_path(csv_path), imu, clock_offset_s=phone_off)
+        north = float(np.random.default_rng([seed, 8]).uniform(0.0, 360.0))
+        imu = phone_imu(T, walk.pos_b, np.random.default_rng([seed, day, 7]), north_deg=north)
+        if day > 0:  # test walks: beside the capture, MS trace rows
+            write_ms_imu(imu_path(csv_path), imu, clock_offset_s=phone_off)
+        if phone_log:  # the same phone's WiFi + IMU as a GetSensorData log (a survey with two store apps)
+            write_walk_log(folder, day, w, imu, seed, north, np.ones(len(st), dtype=bool), tz=tz)
     rid = recording_id(start_epoch + ipad_off, tz, rng)
     import uuid
 
@@ -302,6 +307,8 @@ class ScenarioParams(Config):
                                           "out/phoneNN/, dungeon.simulate.phone)")
     phone_format: str = setting("getsensordata", choices=("getsensordata", "ms-trace"),
                                 help="the phone-only walks' log format")
+    phone_log: bool = setting(False, help="also write each LiDAR day's phone WiFi + IMU as a GetSensorData log "
+                              "beside the CSV (the WiFi side of a survey with two store apps)")
 
     def validate(self) -> None:
         """Bounds, whole non-negative days, a known time zone and a parseable start."""
@@ -342,6 +349,7 @@ def simulate_scenario(
     phone_days: Iterable[int] = (),
     phone_format: str = "getsensordata",
     phone_minutes: float | None = None,
+    phone_log: bool = False,
 ) -> Scenario:
     """Write the day-0 survey and later test walks under ``out/dayNN/`` and phone-only walks under
     ``out/phoneNN/`` (``phone_minutes`` long, default ``test_minutes``); deterministic for seed."""
@@ -352,7 +360,8 @@ def simulate_scenario(
         raise ConfigError(f"days must be whole days, got {days!r}", field="days") from None
     sp = ScenarioParams(seed=seed, days=tuple(days), minutes=minutes, test_minutes=test_minutes, tz=tz,
                         start=start, full_width=full_width, later_walks=later_walks,
-                        phone_days=tuple(sorted({int(d) for d in phone_days})), phone_format=phone_format)
+                        phone_days=tuple(sorted({int(d) for d in phone_days})), phone_format=phone_format,
+                        phone_log=phone_log)
     bp = building if isinstance(building, BuildingParams) else BuildingParams.from_overrides({"seed": seed, **(building or {})})
     rp = radio if isinstance(radio, RadioParams) else RadioParams.from_overrides(radio)
     wp = walk if isinstance(walk, WalkParams) else WalkParams.from_overrides(walk)
@@ -374,7 +383,7 @@ def simulate_scenario(
         if d > 0 and sp.later_walks == "surveyed" and sc.days and sc.days[0].day == 0:
             allowed = surveyed_edges(b, sc.days[0].path_xy) or None
         sc.days.append(simulate_day(out, d, b, rm, seed, mins, wp, start_d, tz=tz, full_width=full_width, progress=cb,
-                                    allowed=allowed))
+                                    allowed=allowed, phone_log=sp.phone_log))
     for d in sp.phone_days:  # phone-only walks: the same corridors as the later LiDAR walks
         allowed = None
         if sp.later_walks == "surveyed" and sc.days and sc.days[0].day == 0:

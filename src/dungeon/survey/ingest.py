@@ -258,6 +258,16 @@ def apply_trajectory(rec: Any, traj: Trajectory, path: Path) -> tuple[Any, dict]
     return dataclasses.replace(rec, camera_to_world=m), info
 
 
+def read_wifi_side(path: str | Path, tz: str) -> Any:
+    """The phone's WiFi of a LiDAR survey: a WiFiSignalCapturer CSV (local times in ``tz``) or a
+    GetSensorData log (its own GMT offset), as a :class:`~dungeon.recordings.wifi_csv.WifiCapture`."""
+    p = Path(path)
+    if get_reader("getsensordata").sniff(p) and p.is_file():
+        (walk,) = get_reader("getsensordata").read(p).traces
+        return walk.as_capture()
+    return get_reader("wifi-csv").read(p, tz=tz)
+
+
 def prepare_survey(
     wifi: str | Path, multiscan: str | Path, *, tz: str, options: SurveyOptions | None = None,
     check_depth: bool = True, progress: Progress | None = None, trajectory: str | Path | None = None,
@@ -267,7 +277,7 @@ def prepare_survey(
     ``trajectory``: a `dungeon map` folder or a trajectory.jsonl of this recording; its drift-corrected
     positions replace the reported ARKit poses for the fingerprints.
     """
-    cap = get_reader("wifi-csv").read(Path(wifi), tz=tz)
+    cap = read_wifi_side(wifi, tz)
     rec = read_lidar(Path(multiscan))
     traj_info = None
     if trajectory is not None:
