@@ -75,6 +75,13 @@ def test_demo_wifi_only_path(tmp_path: Path):
     for day in (1, 10):  # means: with ~15 queries a median moves by metres with a dropped scan
         _check_against_references(t1[day], refs[day])
     assert res.report.is_dir() and any(res.report.iterdir())
+    # the day-9 phone-only walk placed and merged; day 10 scored against the refreshed site as well
+    assert status["phone refresh day 9"] == "ok" and status["localize day 10 (phone refresh)"] == "ok", res.stages
+    pr = res.phone_refresh
+    assert pr.day == 9 and pr.added > 0 and np.isfinite(pr.placement_error_mean_m)
+    refreshed = t1[10]["default + phone refresh"]
+    assert refreshed["n"] == t1[10]["default"]["n"] and np.isfinite(refreshed["mean_3d"])
+    assert res.to_dict()["table1"][10]["default + phone refresh"] == refreshed
     for day in (1, 10):  # each later day's walk tracked with its phone IMU, as a typed record
         assert status[f"track day {day}"] == "ok", res.stages
         tr = res.tracking[day]

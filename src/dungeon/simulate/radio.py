@@ -248,21 +248,19 @@ class RadioMap:
         # foreign APs come and go more (phones, hotspots): half of them replaced per ~10 days
         foreign_gone = (u_foreign < 1 - np.exp(-0.07 * day)) & ~infra
         active &= ~foreign_gone[self.phys]
-        new = replace(
-            self,
-            tx=tx,
-            active=active,
-            ap_pos=ap_pos,
-            env_mix=float(np.sqrt(1 - np.exp(-day / p.change_days))),
-            extra_loss=np.abs(rng.normal(0, p.people_loss_db, P)),
-            day=float(day),
-        )
+        new = self._aged(day, tx, active, ap_pos, np.abs(rng.normal(0, p.people_loss_db, P)))
         # APs added: a Poisson process of installations, the k-th always the same AP
         gaps = np.random.default_rng([seed, 77, 3]).exponential(1.0 / max(p.add_rate_per_day * infra.sum(), 1e-12), 4096)
         n_add = int(np.searchsorted(np.cumsum(gaps), day, side="right"))
         for k in range(n_add):
             new = _add_aps(new, building, np.random.default_rng([seed, 77, 4, k]), 1, kind="room")
         return new
+
+    def _aged(self, day: float, tx: np.ndarray, active: np.ndarray, ap_pos: np.ndarray,
+              extra_loss: np.ndarray) -> "RadioMap":
+        """This map with a later day's powers, radios on, AP positions, crowd loss and furniture field."""
+        return replace(self, tx=tx, active=active, ap_pos=ap_pos, extra_loss=extra_loss, day=float(day),
+                       env_mix=float(np.sqrt(1 - np.exp(-day / self.params.change_days))))
 
     def _on_day_drawn(self, day: float, building: Building, seed: int) -> "RadioMap":
         """``on_day`` with each day's changes drawn on their own (``shared_history`` off)."""
@@ -287,15 +285,7 @@ class RadioMap:
         # foreign APs come and go more (phones, hotspots): half of them replaced per ~10 days
         foreign_gone = (rng.random(P) < 1 - np.exp(-0.07 * day)) & ~infra
         active &= ~foreign_gone[self.phys]
-        new = replace(
-            self,
-            tx=tx,
-            active=active,
-            ap_pos=ap_pos,
-            env_mix=float(np.sqrt(1 - np.exp(-day / p.change_days))),
-            extra_loss=np.abs(rng.normal(0, p.people_loss_db, P)),
-            day=float(day),
-        )
+        new = self._aged(day, tx, active, ap_pos, np.abs(rng.normal(0, p.people_loss_db, P)))
         n_add = rng.poisson(p.add_rate_per_day * day * infra.sum())
         if n_add:
             new = _add_aps(new, building, rng, n_add, kind="room")
