@@ -210,7 +210,7 @@ def test_phone_refresh_merge(lab, placed, capsys):
 
 
 def test_refresh_that_raises_the_error_is_refused(lab, tmp_path):
-    """A phone survey whose placement is scrambled, on a site re-surveyed by LiDAR the day before: the
+    """A phone survey placed wrongly (and sure of it), on a site re-surveyed by LiDAR the day before: the
     held-back guard (the fresh surveyed fingerprints) refuses it, nothing is published."""
     from dungeon.errors import ConflictError
     from dungeon.fingerprints.build import table_from_scans
@@ -234,10 +234,9 @@ def test_refresh_that_raises_the_error_is_refused(lab, tmp_path):
                                  times=np.full(len(keep), float(t.times[0]) - 0.5 * 86400.0))
         sf = st.add_survey("yesterday", "simulated", start_utc=float(fresh.times[0]))
         v1 = st.publish(np.concatenate([day0.ids, st.add_fingerprints(sf, fresh)]), "day 0 + yesterday")
-        rng = np.random.default_rng(0)
-        t.positions = t.positions[rng.permutation(len(t))]
+        t.positions = t.positions[::-1].copy()  # the walk placed backwards: each scan where another was
         sid = st.add_survey("scrambled", "getsensordata", kind="phone", frame="site", start_utc=float(t.times[0]))
-        st.add_fingerprints(sid, t, sigma_m=sigma)
+        st.add_fingerprints(sid, t, sigma_m=np.full(len(t), 1.0))  # placed wrong, and sure of it
         n = len(st.versions())
         with pytest.raises(ConflictError, match="would raise the error"):
             merge_phone_survey(st, sid)

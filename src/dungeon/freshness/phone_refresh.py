@@ -4,8 +4,9 @@ A ``phone`` survey (:mod:`dungeon.workflows.phonewalks`) holds fingerprints whos
 smoother estimated, each with its 68 % radius ``sigma``. :func:`merge_phone_survey` publishes a
 version by :class:`PhoneMergePolicy`:
 
-- **weighted by their uncertainty**: an estimated fingerprint weighs ``w = min(1, (sigma_ref /
-  sigma) ** 2)``; one less sure than ``max_sigma_m`` is not added at all. An older fingerprint is
+- **weighted by their uncertainty**: an estimated fingerprint joins by the one rule of
+  :func:`dungeon.fingerprints.estimated.estimated_keep` (``estimated``: its radius at most 4 m) and
+  weighs ``w = min(1, (sigma_ref / sigma) ** 2)``. An older fingerprint is
   superseded only where the newer estimated ones within ``radius_m`` (same floor) weigh at least
   ``min_weight`` together, and are newer by the site policy's ``min_age_gap_s``;
 - **never replacing fresh surveyed ones**: a surveyed (LiDAR-placed) fingerprint less than
@@ -33,8 +34,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from dungeon.config import Config, setting
+from dungeon.config import Config, nested, setting
 from dungeon.errors import ConflictError, InputError
+from dungeon.fingerprints.estimated import EstimatedPolicy, estimated_keep
 from dungeon.fingerprints.merge import (
     DAY_S, MergePolicy, _fill_times, _keyed_points, _survey_time, holdout_check, merge_survey,
     overlap_count,
@@ -53,7 +55,7 @@ class PhoneMergePolicy(Config):
                                            "weight falls as (sigma_ref / sigma)^2", gt=0)
     min_weight: float = setting(1.0, help="older fingerprints are superseded where the newer estimated ones "
                                           "within radius_m weigh at least this together", gt=0)
-    max_sigma_m: float = setting(6.0, help="estimated fingerprints less sure than this (m) are not added", gt=0)
+    estimated: EstimatedPolicy = nested(EstimatedPolicy, "which estimated fingerprints join at all")
     lidar_fresh_days: float = setting(3.0, help="surveyed fingerprints less than this many days older than the "
                                                 "walk are never superseded by estimated ones", ge=0)
     retire_dead_aps: bool = setting(True, help="retire APs the walk no longer hears where the site did")
@@ -76,7 +78,7 @@ def plan_phone_merge(site: FingerprintTable, site_sigma: np.ndarray, new: Finger
     """What a phone refresh would do, without writing: members, superseded, protected, dropped-unsure ids."""
     from scipy.spatial import cKDTree
 
-    sure = np.asarray(new_sigma, float) <= phone.max_sigma_m
+    sure = estimated_keep(new_sigma, phone.estimated)
     add = new.subset(sure)
     w = weights(np.asarray(new_sigma, float)[sure], phone)
     superseded = np.zeros(len(site), dtype=bool)

@@ -34,7 +34,6 @@ class WalkIngestConfig(Config):
     """How phone-only walks become a survey (``dungeon ingest --walk``)."""
 
     fresh_within_s: float = setting(2.0, help="readings last seen longer ago than this (s) are dropped", gt=0)
-    max_sigma_m: float = setting(8.0, help="placed scans less sure than this 68 % radius (m) are not stored", gt=0)
     place: PlaceConfig = nested(PlaceConfig)
 
 
@@ -137,28 +136,23 @@ def place_on_site(store: SiteStore, walks: Sequence[Any], config: WalkIngestConf
     return out
 
 
-def store_placed(store: SiteStore, walks: Sequence[Any], placed: Sequence[PlacedWalk], fmt: str,
-                 config: WalkIngestConfig | None = None, *, name: str | None = None,
-                 allow_duplicate: bool = False) -> list[PlacedSurvey]:
-    """Store each placed walk as a ``phone`` survey (site frame, with ``sigma_m``), in one transaction."""
-    from dungeon.fingerprints.build import table_from_scans
-
-    cfg = config or WalkIngestConfig()
+def store_placed(store: SiteStore, walks: Sequence[Any], placed: Sequence[PlacedWalk], fmt: str, *,
+                 name: str | None = None, allow_duplicate: bool = False) -> list[PlacedSurvey]:
+    """Store each placed walk's placed scans as a ``phone`` survey (site frame, each with its 68 % radius
+    ``sigma_m``; which of them join the map is the merge's decision), in one transaction."""
     out = []
     with store.transaction():
         for tr, pw in zip(walks, placed):
-            keep = pw.placed & (pw.uncertainty_m <= cfg.max_sigma_m)
-            if not keep.any():
-                raise WalkRefused("no_fixes", f"no scan placed within {cfg.max_sigma_m:g} m (68 %)", path=tr.path)
-            idx = np.flatnonzero(keep)
-            table = table_from_scans([pw.scans[i] for i in idx], pw.positions[idx], times=pw.times[idx],
-                                     floors=np.full(len(idx), pw.floor), devices=[tr.header.get("Model", "")] * len(idx))
+            idx = np.flatnonzero(pw.placed)
+            if not len(idx):
+                raise WalkRefused("no_fixes", "cannot place the walk (no fixes): no scan was placed", path=tr.path)
+            table = pw.table()
+            table.devices = [tr.header.get("Model", "")] * len(idx)
             sigma = pw.uncertainty_m[idx]
             meta = {"placement": {"method": "place_walk (whole-walk smoother)", "floor": pw.floor, "fixes": pw.fixes,
                                   "steps": pw.steps, "scans": len(pw.times), "stored": int(len(idx)),
                                   "sigma_median_m": round(float(np.median(sigma)), 3),
-                                  "sigma_p90_m": round(float(np.percentile(sigma, 90)), 3),
-                                  "max_sigma_m": cfg.max_sigma_m}}
+                                  "sigma_p90_m": round(float(np.percentile(sigma, 90)), 3)}}
             sid = store.add_survey(name or tr.name if len(walks) == 1 else f"{name or 'walk'} {tr.name}", fmt,
                                    [tr.path], device=tr.header.get("Model", ""), start_utc=float(pw.times[0]),
                                    end_utc=float(pw.times[-1]), frame="site", meta=meta,
@@ -178,5 +172,5 @@ def ingest_walks(paths: Sequence[str | Path], data_dir: str | Path | None, site:
         raise ConflictError("no walk in the files given", field="walk")
     with SiteStore.open(data_dir, site) as store:
         placed = place_on_site(store, walks, config, progress)
-        stored = store_placed(store, walks, placed, found, config, name=name, allow_duplicate=allow_duplicate)
+        stored = store_placed(store, walks, placed, found, name=name, allow_duplicate=allow_duplicate)
     return WalkIngest(site, found, stored)
