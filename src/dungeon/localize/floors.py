@@ -4,7 +4,12 @@ Features: the powed representation of each scan (:mod:`dungeon.localize.features
 unit length (a phone that reads every AP a few dB lower keeps its direction). Classes: the
 (building, floor) pairs of the database. Fitted by L-BFGS (SciPy's public optimiser) on the L2-
 penalised mean cross-entropy; NumPy only at prediction. The self-tuned localizer uses it
-beside the neighbours' vote: the two are averaged (:meth:`FloorModel.decide`).
+beside the neighbours' vote: the two are blended (:meth:`FloorModel.decide`) with the share the
+site's grouped internal validation chose (:func:`out_of_fold`, :func:`choose_blend`).
+
+A (building, floor) answer is only taken from a building the scan *fits*: the buildings whose
+fingerprints heard at least :data:`FIT_SHARE` of the scan's signal mass (powed values; relative
+to the best-fitting building). A scan hearing only building A's APs never gets a floor of B.
 """
 
 from __future__ import annotations
@@ -21,6 +26,14 @@ MAX_ITER = 300
 #: the fit holds a few (rows, classes) arrays: above this many cells it fits on an even sample of rows
 #: (a 1M-row campus with 650 floors would need ~5 GB per array; UJIIndoorLoc uses 0.3M cells)
 MAX_CELLS = 1 << 24
+#: a building fits a scan when its fingerprints heard this share of the scan's signal mass (relative to the best)
+FIT_SHARE = 0.5
+#: the classifier's shares tried against the vote's at tuning (0 = vote only, 1 = classifier only)
+BLENDS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: the groups are dealt into this many folds; the first SCORED_FOLDS are scored (each model misses
+#: a tenth of the site: holding out a third of UJIIndoorLoc's users left whole floors unseen)
+FOLDS = 10
+SCORED_FOLDS = 4
 
 
 def _unit(q: QueryRows) -> np.ndarray:
@@ -45,6 +58,8 @@ class FloorModel:
     b: np.ndarray  # (C,)
     buildings: np.ndarray  # (C,) class -> building
     floors: np.ndarray  # (C,) class -> floor
+    heard_in: np.ndarray | None = None  # (n_cols, C) bool: the class's building heard the AP
+    blend: float = 0.5  # the classifier's share in :meth:`decide` (the vote has the rest)
 
     @staticmethod
     def fit(q: QueryRows, n_cols: int, buildings: np.ndarray, floors: np.ndarray,
@@ -77,11 +92,34 @@ class FloorModel:
             gW = np.asarray(X.T @ G) + 2.0 * penalty * W
             return f, np.concatenate([gW.ravel(), G.sum(axis=0)])
 
+        heard = _heard_in(q, n_cols, classes[y, 0], classes[:, 0])
         if C == 1:
-            return FloorModel(np.zeros((n_cols, 1)), np.zeros(1), classes[:, 0], classes[:, 1])
+            return FloorModel(np.zeros((n_cols, 1)), np.zeros(1), classes[:, 0], classes[:, 1], heard)
         res = minimize(loss, np.zeros(n_cols * C + C), jac=True, method="L-BFGS-B",
                        options={"maxiter": MAX_ITER})
-        return FloorModel(res.x[:n_cols * C].reshape(n_cols, C), res.x[n_cols * C:], classes[:, 0], classes[:, 1])
+        return FloorModel(res.x[:n_cols * C].reshape(n_cols, C), res.x[n_cols * C:], classes[:, 0], classes[:, 1],
+                          heard)
+
+    def with_blend(self, blend: float) -> "FloorModel":
+        """The same model deciding with the classifier's share ``blend``."""
+        return FloorModel(self.W, self.b, self.buildings, self.floors, self.heard_in, float(blend))
+
+    def fits(self, q: QueryRows) -> np.ndarray:
+        """(n, C) whether each class's building fits each encoded scan (see the module docs)."""
+        if self.heard_in is None:
+            return np.ones((len(q), len(self.floors)), dtype=bool)
+        qi = np.repeat(np.arange(len(q)), q.lengths)
+        mass = np.zeros((len(q), len(self.floors)))
+        np.add.at(mass, qi, q.vals[:, None] * self.heard_in[q.cols])
+        return mass >= FIT_SHARE * mass.max(axis=1, keepdims=True)
+
+    def fits_one(self, cols: np.ndarray, vals: np.ndarray) -> np.ndarray:
+        """:meth:`fits` of one encoded scan, (1, C)."""
+        if self.heard_in is None:
+            return np.ones((1, len(self.floors)), dtype=bool)
+        mass = np.zeros((1, len(self.floors)))
+        np.add.at(mass, np.zeros(len(cols), np.int64), vals[:, None] * self.heard_in[cols])
+        return mass >= FIT_SHARE * mass.max(axis=1, keepdims=True)
 
     def probabilities(self, q: QueryRows) -> np.ndarray:
         """(n, C) class probabilities of encoded queries."""
@@ -123,9 +161,14 @@ class FloorModel:
             np.add.at(V, (np.flatnonzero(ok), ci[ok, j]), w[ok, j])
         return V / np.maximum(V.sum(axis=1, keepdims=True), 1e-300)
 
-    def decide(self, probabilities: np.ndarray, shares: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(buildings, floors) from the classifier's probabilities and the neighbours' vote shares, averaged."""
-        c = np.argmax(0.5 * probabilities + 0.5 * shares, axis=1)
+    def decide(self, probabilities: np.ndarray, shares: np.ndarray,
+               fits: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(buildings, floors) from the classifier's probabilities and the neighbours' vote shares,
+        blended (:attr:`blend`), among the classes whose building fits the scan (``fits``)."""
+        score = self.blend * probabilities + (1.0 - self.blend) * shares
+        if fits is not None:
+            score = np.where(fits, score, -1.0)
+        c = np.argmax(score, axis=1)
         return self.buildings[c], self.floors[c]
 
     def predict(self, q: QueryRows) -> tuple[np.ndarray, np.ndarray]:
@@ -134,3 +177,59 @@ class FloorModel:
         c = np.asarray(np.argmax(X @ self.W + self.b, axis=1)).ravel()
         none = q.lengths == 0
         return np.where(none, -1, self.buildings[c]), np.where(none, -1, self.floors[c])
+
+
+def _heard_in(q: QueryRows, n_cols: int, row_building: np.ndarray, class_building: np.ndarray) -> np.ndarray:
+    """(n_cols, C) bool: some fingerprint of the class's building heard the AP."""
+    bs, bi = np.unique(class_building, return_inverse=True)
+    rb = np.searchsorted(bs, row_building)
+    H = np.zeros((n_cols, len(bs)), dtype=bool)
+    H[q.cols, np.repeat(rb, q.lengths)] = True
+    return H[:, bi.ravel()]
+
+
+def out_of_fold(q: QueryRows, n_cols: int, buildings: np.ndarray, floors: np.ndarray, groups: np.ndarray,
+                queries: np.ndarray, folds: int = FOLDS, scored: int = SCORED_FOLDS,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Grouped out-of-fold class probabilities of the rows ``queries``: the groups (surveys or places)
+    dealt into ``folds`` folds; the queries of the first ``scored`` folds scored by a model fitted on
+    the other folds. Returns (classes (C, 2) as (building, floor), the scored queries' positions in
+    ``queries``, their probabilities (n_scored, C))."""
+    keep = q.lengths > 0
+    pairs = np.column_stack([np.asarray(buildings), np.asarray(floors)])
+    classes = np.unique(pairs[keep], axis=0)
+    _, g = np.unique(np.asarray(groups), return_inverse=True)
+    fold = g.ravel() % folds
+    P = np.zeros((len(queries), len(classes)))
+    done = np.zeros(len(queries), dtype=bool)
+    for f in range(min(folds, scored)):
+        tr = np.flatnonzero(fold != f)
+        at = np.flatnonzero(fold[queries] == f)
+        if not len(at) or not keep[tr].any():
+            continue
+        m = FloorModel.fit(q.take(tr), n_cols, pairs[tr, 0], pairs[tr, 1])
+        cols = [int(np.flatnonzero((classes[:, 0] == b) & (classes[:, 1] == fl))[0])
+                for b, fl in zip(m.buildings, m.floors)]
+        P[np.ix_(at, cols)] = m.probabilities(q.take(queries[at])) if len(m.floors) > 1 else 1.0
+        done[at] = True
+    return classes, np.flatnonzero(done), P[done]
+
+
+def choose_blend(P: np.ndarray, classes: np.ndarray, shares_by_k: list[np.ndarray], truth_b: np.ndarray,
+                 truth_f: np.ndarray) -> tuple[float, int, float, np.ndarray]:
+    """The classifier's share and the vote's k with the best out-of-fold hit rate (ties: the first
+    k, then the blend nearest 0.5). ``shares_by_k[k-1]``: (n, C) vote shares of the first k neighbours.
+    Returns (blend, vote k, hit rate, hit rate per blend at the chosen k)."""
+    best = (-1.0, 0.0, 1)
+    per_k = []
+    for k, S in enumerate(shares_by_k, start=1):
+        rates = []
+        for a in BLENDS:
+            c = np.argmax(a * P + (1.0 - a) * S, axis=1)
+            rates.append(float(np.mean((classes[c, 0] == truth_b) & (classes[c, 1] == truth_f))))
+        per_k.append(rates)
+        for a, h in sorted(zip(BLENDS, rates), key=lambda t: abs(t[0] - 0.5)):
+            if h > best[0] + 1e-12:
+                best = (h, a, k)
+    h, a, k = best
+    return a, k, h, np.array(per_k[k - 1])

@@ -2,7 +2,9 @@
 
 ``fit`` runs :func:`dungeon.localize.tuning.tune` on the database (grouped internal validation, no
 test data), fits one :class:`~dungeon.localize.knn.KNNLocalizer` per chosen member and averages
-their positions; floor and building come from the member with the best internal floor hit rate.
+their positions; floor and building come from the first member's vote and a softmax classifier,
+blended as the validation chose (:mod:`dungeon.localize.floors`), among the buildings the scan fits;
+a member whose neighbours lie in several buildings averages only those in the decided building.
 The uncertainty radius is calibrated on the validation's own held-out errors. A scan whose nearest
 fingerprint is farther (in signal distance) than anything the validation saw is answered
 "unknown" (far from everything the site knows).
@@ -95,7 +97,8 @@ class TunedLocalizer:
             self.floor_transform_ = SignalTransform("powed", res.fill)
             self.floor_values_ = value_table(self.floor_transform_)
             enc = encode_table(table, self.members_[0].vocabulary_.columns_of(table.bssids), self.floor_transform_)
-            self.floor_model_ = FloorModel.fit(enc, len(self.members_[0].vocabulary_), table.buildings, table.floors)
+            self.floor_model_ = FloorModel.fit(enc, len(self.members_[0].vocabulary_), table.buildings,
+                                               table.floors).with_blend(res.floor_blend)
         return self
 
     def _fitted(self) -> None:
@@ -139,19 +142,31 @@ class TunedLocalizer:
                 enc = encode_table(scans, first.vocabulary_.columns_of(scans.bssids), self.floor_transform_)
             else:
                 enc = first.encoded(scans, self.floor_transform_)
-            b, f = self._floors(self.floor_model_.probabilities(enc), parts[0]["neighbours"])
+            b, f = self._floors(self.floor_model_.probabilities(enc), self.floor_model_.fits(enc),
+                                parts[0]["neighbours"])
             a["buildings"] = np.where(a["known"], b, -1)
             a["floors"] = np.where(a["known"], f, -1)
+            moved = False
+            for m, p in zip(self.members_, parts):
+                hit, pos = in_building(m, p["neighbours"], b)
+                if len(hit):
+                    p["positions"] = p["positions"].copy()
+                    p["positions"][hit] = pos
+                    moved = True
+            if moved:
+                a["positions"] = parts[0]["positions"] if len(parts) == 1 else np.mean(
+                    [p["positions"] for p in parts], axis=0)
+                a["positions"] = np.where(a["far"][:, None], np.nan, a["positions"])
         return a
 
-    def _floors(self, probabilities: np.ndarray, nb: Neighbours) -> tuple[np.ndarray, np.ndarray]:
-        """Floor model probabilities and the first member's vote (its vote_k neighbours), together."""
+    def _floors(self, probabilities: np.ndarray, fits: np.ndarray, nb: Neighbours) -> tuple[np.ndarray, np.ndarray]:
+        """Floor model probabilities and the first member's vote (the validation's vote k), blended."""
         first = self.members_[0]
-        kv = first.vote_k or first.k
+        kv = min(self.tuning_.floor_vote_k, nb.rows.shape[1])
         r = np.where(nb.rows[:, :kv] >= 0, nb.rows[:, :kv], 0)
         w = weights(np.where(nb.rows[:, :kv] >= 0, nb.distances[:, :kv], np.inf), first.weights)
         shares = self.floor_model_.vote_shares(first.buildings_[r], first.floors_[r], w)
-        return self.floor_model_.decide(probabilities, shares)
+        return self.floor_model_.decide(probabilities, shares, fits)
 
     def _merge(self, parts: list[dict]) -> dict[str, np.ndarray]:
         a = dict(parts[0])
@@ -200,26 +215,51 @@ class TunedLocalizer:
             return Estimate.unknown(FAR_REASON, len(c))
         model = self.floor_model_
         est = first.estimate_one(nb, labels=model is None)
-        pos = est.position
-        if len(self.members_) > 1:
-            for m in self.members_[1:]:
-                if m.vocabulary_ is not first.vocabulary_:  # pragma: no cover - members share it (fit)
-                    cols, dbm = m.encode_dbm(scan)
-                mc, mv = m.values_of(cols, dbm)
-                pos = pos + m.estimate_one(m.neighbours_one(mc, mv, m._search_k()), labels=False).position
-            pos = pos / len(self.members_)  # = np.mean over the members (same sums)
+        found = [(first, nb, est.position)]
+        for m in self.members_[1:]:
+            if m.vocabulary_ is not first.vocabulary_:  # pragma: no cover - members share it (fit)
+                cols, dbm = m.encode_dbm(scan)
+            mc, mv = m.values_of(cols, dbm)
+            mnb = m.neighbours_one(mc, mv, m._search_k())
+            found.append((m, mnb, m.estimate_one(mnb, labels=False).position))
         floor, building = est.floor, est.building
         if model is not None:
             fc, fv = shifted_lists(cols, dbm, self.floor_values_, self.floor_transform_)
-            kv = first.vote_k or first.k
+            kv = min(self.tuning_.floor_vote_k, nb.rows.shape[1])
             r = nb.rows[0, :kv].tolist()
             w = weight_list(nb.distances[0, :kv].tolist(), first.weights)
             shares = model.vote_shares_one([first.buildings_list_[i] for i in r],
                                            [first.floors_list_[i] for i in r], w)
-            b, f = model.decide(model.probabilities_one(np.array(fc, dtype=np.int64), np.array(fv))[None, :],
-                                shares[None, :])
+            fcol, fval = np.array(fc, dtype=np.int64), np.array(fv)
+            b, f = model.decide(model.probabilities_one(fcol, fval)[None, :], shares[None, :],
+                                model.fits_one(fcol, fval))
             floor, building = int(f[0]), int(b[0])
+            for j, (m, mnb, p) in enumerate(found):
+                hit, moved = in_building(m, mnb, b)
+                if len(hit):
+                    found[j] = (m, mnb, moved[0])
+        pos = found[0][2]
+        if len(found) > 1:
+            for _, _, p in found[1:]:
+                pos = pos + p
+            pos = pos / len(found)  # = np.mean over the members (same sums)
         return Estimate(True, pos, floor, building, est.uncertainty_m, est.neighbours, est.aps_used)
+
+
+def in_building(m: KNNLocalizer, nb: Neighbours, building: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(queries, positions): member ``m``'s estimate again, on its neighbours in the decided
+    ``building`` only, for the queries whose first k neighbours mix buildings while some searched
+    neighbour lies in the decided one (the others unchanged)."""
+    r = nb.rows
+    ok = r >= 0
+    other = ok & (m.buildings_[np.maximum(r, 0)] != np.asarray(building)[:, None])
+    hit = np.flatnonzero(other[:, :m.k].any(axis=1) & (ok & ~other).any(axis=1))
+    if not len(hit):
+        return hit, np.zeros((0, 3))
+    d = np.where(other[hit], np.inf, nb.distances[hit])
+    o = np.argsort(np.where(ok[hit], d, np.inf), axis=1, kind="stable")
+    sub = Neighbours(np.take_along_axis(r[hit], o, axis=1), np.take_along_axis(d, o, axis=1), nb.aps_used[hit])
+    return hit, m._combine(sub).positions
 
 
 def default_localizer(**overrides: Any) -> TunedLocalizer:

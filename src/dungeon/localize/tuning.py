@@ -23,8 +23,12 @@ candidate won 21 of 22 at 0.77; with the 1/d^2 and 1/d^4 weights added: 22 of 22
 collection and not kept: k up to 30 (no gain), greedy forward ensemble selection (overfits the
 small sites), readings below -95/-90/-85 dBm treated as unheard (worse on UJI), APs heard by fewer
 than 3 fingerprints dropped (no gain). The floor vote uses, per member, the k with the best internal
-floor hit rate; the floor itself is decided by that vote and a softmax classifier together
-(:mod:`dungeon.localize.floors`).
+floor hit rate; the floor itself is decided by a vote and a softmax classifier together
+(:mod:`dungeon.localize.floors`): the classifier's share (0, 1/4, ..., 1) and the vote's k are chosen
+on the validation queries of 4 of 10 folds of the groups, the classifier scored out of fold
+(:func:`dungeon.localize.floors.out_of_fold`). Measured as results (not chosen on them): on
+UJIIndoorLoc's validation file 93.4 -> 95.5 %; on its users held out per building about the same
+as the fixed half-and-half blend (0.976 / 0.826 / 0.893 -> 0.966 / 0.822 / 0.892).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ import numpy as np
 
 from dungeon.localize import aggregate
 from dungeon.localize.features import SignalTransform
+from dungeon.localize.floors import BLENDS, FloorModel, choose_blend, out_of_fold
 from dungeon.localize.kernels import QueryRows, SparseDatabase, to_distances
 from dungeon.localize.search import nearest_excluding
 from dungeon.localize.topk import topk_values
@@ -101,6 +106,9 @@ class TuneResult:
     unknown_distance: float | None  # signal distance beyond which a scan is 'far from everything'
     floor_classifier: str = "vote"  # 'vote' (one floor: nothing to decide) or 'vote+softmax' (dungeon.localize.floors)
     vote_floor_hit_rate: float = float("nan")
+    floor_blend: float = 0.5  # the classifier's share beside the vote (chosen out of fold)
+    floor_vote_k: int = 1  # neighbours of member 0 that vote on the floor
+    floor_blend_rates: list[float] = field(default_factory=list)  # out-of-fold hit rate per blend
     # per validation query (for the uncertainty calibration): estimate, truth, neighbours of member 0
     estimates: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
     truth: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
@@ -117,8 +125,27 @@ class TuneResult:
                 "member_internal_mean_m": [round(x, 3) for x in self.member_cv_mean_m],
                 "floor_classifier": self.floor_classifier,
                 "internal_floor_hit_rate_vote": _r4(self.vote_floor_hit_rate),
+                "floor_classifier_share": self.floor_blend, "floor_vote_k": self.floor_vote_k,
+                "internal_floor_hit_rate_by_share": dict(zip((str(b) for b in BLENDS),
+                                                             (round(x, 4) for x in self.floor_blend_rates))),
                 "candidates": self.candidates, "cpu_s": round(self.cpu_s, 2),
                 "unknown_distance": self.unknown_distance}
+
+
+def _floor_blend(table: FingerprintTable, fill: float, groups: np.ndarray, qrows: np.ndarray, first: Candidate,
+                 r: np.ndarray, d: np.ndarray, K: int) -> tuple[float, int, float, list[float]]:
+    """Blend of classifier and vote, and the vote's k, chosen out of fold on the validation queries."""
+    flo, bld = np.asarray(table.floors, np.int64), np.asarray(table.buildings, np.int64)
+    enc = encode_rows(table, SignalTransform("powed", fill))
+    classes, at, P = out_of_fold(enc, len(table.bssids), bld, flo, groups, qrows)
+    if not len(at):
+        return 0.5, 1, math.nan, []
+    r, d, q = r[at], d[at], qrows[at]
+    labels = FloorModel(np.zeros((0, len(classes))), np.zeros(len(classes)), classes[:, 0], classes[:, 1])
+    shares = [labels.vote_shares(bld[r[:, :k]], flo[r[:, :k]], aggregate.weights(d[:, :k], first.weights))
+              for k in range(1, K + 1)]
+    blend, kv, hit, rates = choose_blend(P, classes, shares, bld[q], flo[q])
+    return blend, kv, hit, rates.tolist()
 
 
 def _r4(x: float) -> float | None:
@@ -204,7 +231,7 @@ def tune(table: FingerprintTable, transforms: Sequence[str] = TRANSFORMS, metric
     keeps a neighbour outside its own place and moment."""
     t0 = time.process_time()
     fill = data_fill(table)
-    scheme, exclude, _ = exclusion_groups(table, window_s)
+    scheme, exclude, groups = exclusion_groups(table, window_s)
     heard = np.flatnonzero(np.diff(table.readings.indptr) > 0)
     rng = np.random.default_rng(SEED)
     order = rng.permutation(heard)[:max_queries]
@@ -265,10 +292,13 @@ def tune(table: FingerprintTable, transforms: Sequence[str] = TRANSFORMS, metric
     # floors: the vote of the first member's neighbours and the softmax classifier's probabilities,
     # averaged (on the development collection this beat either alone on 5 of 6 multi-floor pairs)
     classifier = "vote+softmax" if multi else "vote"
+    blend, fvk, fhit, rates = (_floor_blend(table, fill, groups, qrows, final[0], r0, d0, K) if multi
+                               else (0.5, 1, math.nan, []))
     return TuneResult(
         members=final, fill=fill, scheme=scheme, n_queries=int(len(qrows)), cv_mean_m=float(fin.mean()),
         cv_median_m=float(np.median(fin)), cv_p75_m=float(np.percentile(fin, 75)),
-        cv_floor_hit_rate=best_hit if multi else 1.0, baseline_cv_mean_m=float(base),
+        cv_floor_hit_rate=fhit if multi else 1.0, baseline_cv_mean_m=float(base),
+        floor_blend=blend, floor_vote_k=fvk, floor_blend_rates=rates,
         floor_classifier=classifier, vote_floor_hit_rate=best_hit if multi else math.nan,
         member_cv_mean_m=[float(c[0]) for c in chosen], candidates=len(scored),
         cpu_s=time.process_time() - t0, unknown_distance=unknown, estimates=est, truth=truth,
