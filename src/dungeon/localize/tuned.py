@@ -5,7 +5,9 @@ test data), fits one :class:`~dungeon.localize.knn.KNNLocalizer` per chosen memb
 their positions; floor and building come from the first member's vote and a softmax classifier,
 blended as the validation chose (:mod:`dungeon.localize.floors`), among the buildings the scan fits;
 a member whose neighbours lie in several buildings averages only those in the decided building.
-The uncertainty radius is calibrated on the validation's own held-out errors. A scan whose nearest
+The uncertainty radius is calibrated on the validation's own held-out errors, per answer from its
+neighbours' spread, its nearest signal distance and the members' disagreement
+(:class:`~dungeon.localize.uncertainty.RadiusModel`). A scan whose nearest
 fingerprint is farther (in signal distance) than anything the validation saw is answered
 "unknown" (far from everything the site knows).
 """
@@ -23,7 +25,7 @@ from dungeon.localize.features import SignalTransform, encode_table, shifted_lis
 from dungeon.localize.floors import FloorModel
 from dungeon.localize.knn import KNNLocalizer, Neighbours
 from dungeon.localize.tuning import K_MAX, TuneResult, tune
-from dungeon.localize.uncertainty import UncertaintyModel
+from dungeon.localize.uncertainty import RadiusModel, UncertaintyModel, answer_features, spread_score
 from dungeon.types import FingerprintTable
 
 FAR_REASON = "the scan is far (in signal space) from every fingerprint of the site"
@@ -81,8 +83,15 @@ class TunedLocalizer:
             self.members_ = [KNNLocalizer(k=1, fill=-100.0, calibrate=False).fit(table)]
             self.floor_member_ = 0
             self.floor_model_ = None
+            self.radius_model_ = None
             return self
         self.tuning_ = res
+        pos = np.asarray(table.positions, float)
+        err = np.linalg.norm(res.estimates[:, :2] - res.truth[:, :2], axis=1)
+        F = answer_features(spread_score(pos, res.rows, res.distances, res.estimates), res.distances[:, 0],
+                            res.member_estimates)
+        extent = float(np.linalg.norm(np.ptp(pos[:, :2], axis=0))) if len(pos) else 1.0
+        self.radius_model_ = RadiusModel.fit(F, err, self.coverage, extent)
         unc = UncertaintyModel.from_neighbours(np.asarray(table.positions, float), res.rows, res.distances,
                                                res.estimates, np.linalg.norm(res.estimates[:, :2] - res.truth[:, :2], axis=1),
                                                self.coverage)
@@ -123,7 +132,10 @@ class TunedLocalizer:
         self._fitted()
         if self.tuning_ is None:
             return {"chosen": [self.members_[0].describe()], "scheme": "none (database too small)"}
-        return self.tuning_.summary()
+        out = self.tuning_.summary()
+        if self.radius_model_ is not None:
+            out["uncertainty"] = self.radius_model_.describe()
+        return out
 
     # ------------------------------------------------------------------ predict
     def kneighbors(self, scans: Any, k: int | None = None, backend: str | None = None,
@@ -157,7 +169,16 @@ class TunedLocalizer:
                 a["positions"] = parts[0]["positions"] if len(parts) == 1 else np.mean(
                     [p["positions"] for p in parts], axis=0)
                 a["positions"] = np.where(a["far"][:, None], np.nan, a["positions"])
+        if self.radius_model_ is not None:
+            a["uncertainty_m"] = self._radius(a["positions"], a["neighbours"], [p["positions"] for p in parts])
         return a
+
+    def _radius(self, positions: np.ndarray, nb: Neighbours, members: list[np.ndarray]) -> np.ndarray:
+        """The calibrated radius of each answer (NaN where unknown)."""
+        first = self.members_[0]
+        F = answer_features(spread_score(first.positions_, nb.rows, nb.distances, positions), nb.distances[:, 0],
+                            np.stack(members))
+        return self.radius_model_.radius(F)
 
     def _floors(self, probabilities: np.ndarray, fits: np.ndarray, nb: Neighbours) -> tuple[np.ndarray, np.ndarray]:
         """Floor model probabilities and the first member's vote (the validation's vote k), blended."""
@@ -243,7 +264,10 @@ class TunedLocalizer:
             for _, _, p in found[1:]:
                 pos = pos + p
             pos = pos / len(found)  # = np.mean over the members (same sums)
-        return Estimate(True, pos, floor, building, est.uncertainty_m, est.neighbours, est.aps_used)
+        unc = est.uncertainty_m
+        if self.radius_model_ is not None:
+            unc = float(self._radius(pos[None, :], nb, [p[None, :] for _, _, p in found])[0])
+        return Estimate(True, pos, floor, building, unc, est.neighbours, est.aps_used)
 
 
 def in_building(m: KNNLocalizer, nb: Neighbours, building: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -114,6 +114,7 @@ class TuneResult:
     truth: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
     rows: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0), np.int64))
     distances: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
+    member_estimates: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0, 3)))  # (m, n, 3)
 
     def summary(self) -> dict:
         """JSON-ready description (no per-query arrays)."""
@@ -302,4 +303,4 @@ def tune(table: FingerprintTable, transforms: Sequence[str] = TRANSFORMS, metric
         floor_classifier=classifier, vote_floor_hit_rate=best_hit if multi else math.nan,
         member_cv_mean_m=[float(c[0]) for c in chosen], candidates=len(scored),
         cpu_s=time.process_time() - t0, unknown_distance=unknown, estimates=est, truth=truth,
-        rows=r0, distances=d0)
+        rows=r0, distances=d0, member_estimates=np.stack([c[2] for c in chosen]))

@@ -144,3 +144,98 @@ def calibration_queries(row_sum: np.ndarray, positions: np.ndarray, times: np.nd
         return ex
 
     return q, exclude
+
+
+#: the 68 % radius of the self-tuned localizer: features of an answer (see :class:`RadiusModel`)
+RADIUS_FEATURES = ("spread", "nearest signal distance", "member disagreement")
+
+
+def answer_features(spread: np.ndarray, nearest: np.ndarray, members: np.ndarray) -> np.ndarray:
+    """(n, 3) raw features of answers: spread score (m), nearest signal distance, and how far the
+    ensemble members' estimates lie from their mean (m; the largest; ``members`` (m, n, >=2))."""
+    mean = members[:, :, :2].mean(axis=0)
+    dis = np.linalg.norm(members[:, :, :2] - mean[None], axis=2).max(axis=0)
+    return np.column_stack([spread, nearest, dis])
+
+
+@dataclass(frozen=True, slots=True)
+class RadiusModel:
+    """The radius at ``coverage`` as a quantile regression of log(1 + error) on the answer's features
+    (:func:`answer_features`: log(1 + spread), the nearest signal distance in units of the validation's
+    spread of it, log(1 + member disagreement)), fitted on the grouped validation's own held-out
+    errors; no feature's coefficient is negative. The spread and the disagreement are held to the range the validation saw; the signal
+    distance may grow past it by that range again (a scan unlike the validation's gets the radius
+    of the trend, not of the last bin), the radius at most the site's extent."""
+
+    coverage: float
+    beta: np.ndarray  # (4,) intercept + one per feature
+    lo: np.ndarray  # (3,) feature floor (transformed)
+    hi: np.ndarray  # (3,) feature ceiling (transformed)
+    centre: float  # nearest-distance median (validation)
+    scale: float  # nearest-distance interquartile range (validation)
+    max_radius: float
+    n_calibration: int
+    in_sample_coverage: float
+
+    def _design(self, F: np.ndarray) -> np.ndarray:
+        Z = np.column_stack([np.log1p(np.maximum(F[:, 0], 0.0)), (F[:, 1] - self.centre) / self.scale,
+                             np.log1p(np.maximum(F[:, 2], 0.0))])
+        return np.clip(Z, self.lo, self.hi)
+
+    def radius(self, F: np.ndarray) -> np.ndarray:
+        """Radius (m) per answer from its raw features (NaN where a feature is NaN)."""
+        out = np.full(len(F), np.nan)
+        ok = np.isfinite(F).all(axis=1)
+        if ok.any():
+            Z = self._design(F[ok])
+            r = np.expm1(self.beta[0] + Z @ self.beta[1:])
+            out[ok] = np.clip(r, 0.5, self.max_radius)
+        return out
+
+    def describe(self) -> dict:
+        """JSON-ready coefficients and the calibration's size and in-sample coverage."""
+        return {"coverage": self.coverage, "features": list(RADIUS_FEATURES),
+                "coefficients": [round(float(b), 4) for b in self.beta], "n_calibration": self.n_calibration,
+                "in_sample_coverage": round(self.in_sample_coverage, 4)}
+
+    @staticmethod
+    def fit(F: np.ndarray, errors: np.ndarray, coverage: float, extent: float) -> "RadiusModel | None":
+        """Fit on held-out answers' raw features and errors (None when fewer than MIN_QUERIES)."""
+        from scipy.optimize import linprog
+
+        ok = np.isfinite(F).all(axis=1) & np.isfinite(errors)
+        if ok.sum() < MIN_QUERIES:
+            return None
+        F, e = F[ok], errors[ok]
+        q1, centre, q3 = np.quantile(F[:, 1], [0.25, 0.5, 0.75])
+        scale = float(q3 - q1) if q3 > q1 else max(abs(float(centre)), 1e-6)
+        Z = np.column_stack([np.log1p(np.maximum(F[:, 0], 0.0)), (F[:, 1] - centre) / scale,
+                             np.log1p(np.maximum(F[:, 2], 0.0))])
+        lo, hi = Z.min(axis=0), Z.max(axis=0)
+        hi[1] += hi[1] - lo[1]
+        y = np.log1p(e)
+        n, p = len(y), Z.shape[1] + 1
+        X = np.column_stack([np.ones(n), Z])
+        keep = np.ptp(X, axis=0) > 0  # a feature constant on the validation (one member) has no say
+        keep[0] = True
+        Xk = X[:, keep]
+        pk = int(keep.sum())
+        # pinball loss: min tau*u+ + (1-tau)*u-  s.t.  X b + u+ - u- = y, u >= 0; the intercept free,
+        # the features' coefficients >= 0 (a wider spread, a farther scan, members further apart
+        # never make the answer surer: the trend may be extrapolated honestly)
+        import scipy.sparse as sp
+
+        c = np.concatenate([np.zeros(pk + 1), np.full(n, coverage), np.full(n, 1.0 - coverage)])
+        I = sp.identity(n, format="csr")
+        A = sp.hstack([sp.csr_matrix(np.column_stack([Xk, -Xk[:, 0]])), I, -I], format="csr")
+        res = linprog(c, A_eq=A, b_eq=y, bounds=(0, None), method="highs")
+        beta = np.zeros(p)
+        if res.status == 0:
+            b = res.x[:pk].copy()
+            b[0] -= res.x[pk]
+            beta[keep] = b
+        else:  # pragma: no cover - the LP is always feasible; keep the plain quantile
+            beta[0] = float(np.quantile(y, coverage))
+        m = RadiusModel(float(coverage), beta, lo, hi, float(centre), scale, float(max(extent, 1.0)), int(n), 0.0)
+        cov = float(np.mean(e <= m.radius(F)))
+        return RadiusModel(m.coverage, beta, lo, hi, m.centre, scale, m.max_radius, int(n), cov)
