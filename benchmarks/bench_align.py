@@ -61,10 +61,10 @@ def main() -> None:
                 return
             hyps = st.survey(ids[1])["meta"]["alignment"]["hypotheses"]
         t_align = time.perf_counter() - t1
-        rot, trans = al.transform_error(np.asarray(res["transform"]), truth)
+        rot, trans = al.transform_error(np.asarray(res.transform), truth)
         print(f"building: {'symmetric' if a.symmetric else 'default (asymmetric)'}; cloud: {a.cloud}")
-        print(f"chosen: rotation error {rot:.2f} deg, translation error {trans:.2f} m, fitness {res['fitness']:.3f}, "
-              f"RMSE {res['rmse']:.3f} m, decided by {res['decided_by']}, WiFi residual {res['wifi_residual_m']}")
+        print(f"chosen: rotation error {rot:.2f} deg, translation error {trans:.2f} m, fitness {res.fitness:.3f}, "
+              f"RMSE {res.rmse:.3f} m, decided by {res.decided_by}, WiFi residual {res.wifi_residual_m}")
         print("hypotheses after ICP (error vs truth):")
         for h in hyps:
             m = al.yaw_transform(np.radians(h["yaw_deg"]), h["translation"])

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import getpass
+import json
+import time
 
 import numpy as np
 import pytest
@@ -99,7 +102,7 @@ def test_localization_on_a_later_day_with_and_without_alignment(aligned):
     assert figs["day 0 + day 1 aligned"].mean() < figs["day 0 only"].mean() + 1.0  # no worse than the old map
 
 
-def test_survey_of_another_building_is_refused_and_nothing_stored(tmp_path, aligned, capsys):
+def test_survey_of_another_building_is_refused_and_only_the_refusal_stored(tmp_path, aligned, capsys):
     root, _, _, _, site_cloud = aligned
     ids = sim.ingest(tmp_path, "x", root, (0, 1))
     other = ss.sample_walls(ss.symmetric_walls() * 0.7, step=0.15, floor_step=0.5)  # not this building
@@ -112,6 +115,18 @@ def test_survey_of_another_building_is_refused_and_nothing_stored(tmp_path, alig
     with SiteStore.open(tmp_path, "x") as st:
         s = st.survey(ids[1])
         assert s["frame"] == "own" and s["transform"] is None and st.current_version() == 1
+        assert "alignment" not in s["meta"]
+        # the refusal is kept: who asked, when, the placement refused, why
+        (r,) = s["meta"]["refused_alignments"]
+    assert r["by"] == getpass.getuser() and abs(r["at_utc"] - time.time()) < 600
+    assert r["reason"] and r["reason"] in " ".join(err.split()) and r["builder"] == "map"
+    assert r["placement"] is None or {"yaw_deg", "translation", "fitness"} <= set(r["placement"])
+    # and the site report shows it
+    assert main(["report", "--site", "x", "--data-dir", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
+    rep = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert [(x["survey"], x["by"], x["reason"]) for x in rep["refused_alignments"]] == [(ids[1], r["by"], r["reason"])]
+    html = (tmp_path / "rep" / "index.html").read_text()
+    assert "Refused alignments" in html and "alignment refused 1x" in html
 
 
 def test_cloud_from_a_map_dir(tmp_path):

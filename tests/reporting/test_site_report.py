@@ -100,6 +100,19 @@ def test_site_report_in_chromium(demo, tmp_path):
         cells = page.evaluate("Array.from(document.querySelectorAll('td[data-row]')).map(td => "
                               "[Number(td.dataset.row), td.dataset.key, td.textContent])")
         page.screenshot(path=str(shot), full_page=True)
+        # a narrow window: every table stays inside the page (it scrolls in its own box), the page never
+        # scrolls sideways
+        page.set_viewport_size({"width": 640, "height": 900})
+        widths = page.evaluate(
+            "() => { const b = document.body.getBoundingClientRect().right;"
+            " return {page: document.documentElement.scrollWidth, view: window.innerWidth,"
+            " out: Array.from(document.querySelectorAll('table')).filter(t => t.parentElement"
+            ".getBoundingClientRect().right > b + 1).length, tables: document.querySelectorAll('table').length,"
+            " wide: Array.from(document.querySelectorAll('table')).filter(t => t.scrollWidth > b).length}; }")
+    assert widths["page"] <= widths["view"] and widths["out"] == 0, widths
+    assert widths["tables"] >= 4 and widths["wide"] >= 1, widths  # some table is wider than the page
+    # the later survey's stored trajectory is drawn on its alignment figure
+    assert rep["alignments"] and all(a["trajectory_points"] > 10 for a in rep["alignments"]), rep["alignments"]
     # every figure of report.json is on the page and loaded (no broken image)
     assert sorted(src for src, *_ in images) == sorted(rep["figures"].values())
     broken = [src for src, done, w, h in images if not (done and w > 0 and h > 0)]

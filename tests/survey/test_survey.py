@@ -44,10 +44,10 @@ def test_estimated_offset_beats_the_exact_second_join(recordings):
     effective = w.offset_s - (cap.boot_offset_s - BOOT)
     assert abs(s.clock.offset_s - effective) <= max(0.3, s.clock.uncertainty_s)
     err = _true_errors(w, cap, s)
-    assert s.stats["paired"] == len(s.table) and s.stats["paired_fraction"] > 0.95
+    assert s.stats.paired == len(s.table) and s.stats.paired_fraction > 0.95
     assert np.median(err) < 0.3
     # the original join, measured the same way, is off by about a metre (1 m/s walk)
-    assert s.baseline["rows_joined"] > 0 and s.baseline["error_m_median"] > 2 * np.median(err)
+    assert s.baseline.rows_joined > 0 and s.baseline.error_m_median > 2 * np.median(err)
 
 
 def test_given_offset_and_bound(recordings):
@@ -111,5 +111,5 @@ def test_gap_in_camera_refuses_scans(tmp_path):
     write_wifi(tmp_path / "w.csv", w)
     s = assemble(get_reader("wifi-csv").read(tmp_path / "w.csv", tz=TZ), get_reader("multiscan").read(tmp_path / REC_ID),
                  SurveyOptions(clock_offset_s=w.offset_s))
-    assert s.stats["refused_gap"] >= 10
-    assert s.stats["paired"] + s.stats["refused_gap"] + s.stats["outside_trajectory"] == s.stats["windows"]
+    assert s.stats.refused_gap >= 10
+    assert s.stats.paired + s.stats.refused_gap + s.stats.outside_trajectory == s.stats.windows

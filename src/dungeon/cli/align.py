@@ -35,6 +35,8 @@ def register(app: typer.Typer) -> None:
         json_out: bool = JsonOpt,
     ) -> None:
         """Register a later survey's cloud onto the site's and express its fingerprints in the site frame."""
+        import getpass
+
         from dungeon.mapping.siteclouds import BUILDERS
         from dungeon.workflows.surveys import align_and_merge
 
@@ -55,7 +57,7 @@ def register(app: typer.Typer) -> None:
             res = align_and_merge(
                 data_dir, site, survey, params=params, builder=builder, use_wifi=wifi, publish=publish,
                 extend_site=extend_site, progress=lambda msg: bars.update(stage, description=f"aligning: {msg}"),
-                map_progress=map_progress,
+                map_progress=map_progress, who=getpass.getuser(),
             )
         seconds = time.perf_counter() - t0
         if json_out:

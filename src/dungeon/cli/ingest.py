@@ -85,12 +85,12 @@ def register(app: typer.Typer) -> None:
         t.add_column("")
         t.add_column("this product", justify="right")
         t.add_column("original exact-second join", justify="right")
-        t.add_row("rows / scans", f"{st['paired']} of {st['windows']} windows ({st['fresh_scans']} fresh scans)",
-                  f"{bl['rows_joined']} of {bl['ticks']} ticks")
-        t.add_row("pairing error median (s)", fmt_value(st["bound_s_median"]), fmt_value(bl["error_s_median"]))
-        t.add_row("pairing error max (s)", fmt_value(st["bound_s_max"]), fmt_value(bl["error_s_max"]))
-        t.add_row("pairing error median (m)", fmt_value(st["bound_m_median"]), fmt_value(bl["error_m_median"]))
-        t.add_row("pairing error max (m)", fmt_value(st["bound_m_max"]), fmt_value(bl["error_m_max"]))
+        t.add_row("rows / scans", f"{st.paired} of {st.windows} windows ({st.fresh_scans} fresh scans)",
+                  f"{bl.rows_joined} of {bl.ticks} ticks")
+        t.add_row("pairing error median (s)", fmt_value(st.bound_s_median), fmt_value(bl.error_s_median))
+        t.add_row("pairing error max (s)", fmt_value(st.bound_s_max), fmt_value(bl.error_s_max))
+        t.add_row("pairing error median (m)", fmt_value(st.bound_m_median), fmt_value(bl.error_m_median))
+        t.add_row("pairing error max (m)", fmt_value(st.bound_m_max), fmt_value(bl.error_m_max))
         out.print(t)
         tr = res.trajectory
         if tr:
@@ -101,7 +101,7 @@ def register(app: typer.Typer) -> None:
         out.print(f"clock offset {ck.offset_s:+.2f} s ({ck.method}, +-{fmt_value(ck.uncertainty_s)} s)"
                   f"{' ' + ck.note if ck.note else ''}")
         out.print(f"{res.fingerprints} fingerprints, {res.access_points} access points; "
-                  f"{st['outside_trajectory']} windows outside the camera range, {st['refused_gap']} across gaps")
+                  f"{st.outside_trajectory} windows outside the camera range, {st.refused_gap} across gaps")
         if res.version is None:
             out.print("[yellow]not published:[/] a later survey is in its own frame until `dungeon align` registers it")
         else:
@@ -154,44 +154,45 @@ def register(app: typer.Typer) -> None:
         from dungeon.survey.ingest import site_info
 
         d = site_info(data_dir, site, version=version)
+        chosen = None
         if localizer:  # loc15: what the self-tuned default chooses for this site
             from dungeon.fingerprints.store import SiteStore
             from dungeon.localize.tuned import default_localizer
 
             with SiteStore.open(data_dir, site, readonly=True) as st:
                 table = st.load_table(version)
-            d["localizer"] = default_localizer().fit(table).report()
+            chosen = default_localizer().fit(table).report()
         if json_out:
-            print_json(d)
+            print_json(d.as_dict() | ({"localizer": chosen} if chosen is not None else {}))
             return
-        out.print(f"site [bold]{site}[/]: version {d['version']}, {d['fingerprints']} fingerprints, "
-                  f"{d['access_points']} access points ({d['stored_fingerprints']} fingerprints stored)")
-        if d["extent"]:
-            lo, hi = d["extent"]["min"], d["extent"]["max"]
+        out.print(f"site [bold]{site}[/]: version {d.version}, {d.fingerprints} fingerprints, "
+                  f"{d.access_points} access points ({d.stored_fingerprints} fingerprints stored)")
+        if d.extent:
+            lo, hi = d.extent.min, d.extent.max
             out.print("extent (site frame, m): " + ", ".join(f"{a} {l:.1f}..{h:.1f}" for a, l, h in zip("xyz", lo, hi)))
         t = Table(title="surveys")
         for c in ("id", "name", "format", "frame", "start (UTC)", "fingerprints", "in version"):
             t.add_column(c)
-        for s in d["surveys"][:40]:
-            t.add_row(str(s["id"]), s["name"], s["format"], s["frame"], _utc(s["start_utc"]), str(s["fingerprints"]), str(s["in_version"]))
-        if len(d["surveys"]) > 40:
-            t.add_row("...", f"{len(d['surveys']) - 40} more", "", "", "", "", "")
+        for s in d.surveys[:40]:
+            t.add_row(str(s.id), s.name, s.format, s.frame, _utc(s.start_utc), str(s.fingerprints), str(s.in_version))
+        if len(d.surveys) > 40:
+            t.add_row("...", f"{len(d.surveys) - 40} more", "", "", "", "", "")
         out.print(t)
         v = Table(title="versions")
         for c in ("id", "parent", "fingerprints", "note", "current"):
             v.add_column(c)
-        for x in d["versions"]:
+        for x in d.versions:
             v.add_row(str(x["id"]), str(x["parent_id"] or ""), str(x["fingerprints"]), x["note"], "*" if x["current"] else "")
         out.print(v)
         a = Table(title=f"access points (top {top} by coverage)")
         for c in ("bssid", "ssid", "MHz", "fingerprints", "coverage", "dBm min..max"):
             a.add_column(c)
-        for r in d["ap_coverage"][:top]:
+        for r in d.ap_coverage[:top]:
             a.add_row(r["bssid"], r["ssid"], str(r["freq"] or ""), str(r["fingerprints"]), f"{100 * r['coverage']:.0f} %",
                       f"{r['rssi_min']:.0f}..{r['rssi_max']:.0f}")
         out.print(a)
-        if "localizer" in d:
-            r = d["localizer"]
+        if chosen is not None:
+            r = chosen
             out.print(f"localizer (self-tuned, {r.get('scheme')} validation): {' + '.join(r.get('chosen', []))}; "
                       f"internal mean {r.get('internal_mean_m')} m (plain 1-NN {r.get('internal_1nn_mean_m')} m), "
                       f"floor classifier {r.get('floor_classifier', 'vote')}")

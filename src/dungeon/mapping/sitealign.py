@@ -7,11 +7,52 @@ reference survey's, once) in the site frame for the map page's replay.
 
 from __future__ import annotations
 
+import time
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
-from dungeon.mapping.align import AlignParams, align_clouds, apply
+from dungeon.errors import AlignmentError
+from dungeon.mapping.align import AlignParams, FloorFit, align_clouds, apply
+
+
+@dataclass(frozen=True)
+class AlignOutcome:
+    """A survey aligned into the site frame (and merged when published)."""
+
+    survey: int
+    reference_survey: int
+    transform: list[list[float]]  # 4x4, the survey's own frame -> the site frame
+    yaw_deg: float
+    translation: list[float]
+    fitness: float
+    rmse: float
+    decided_by: str  # which evidence chose among the hypotheses (e.g. 'icp', 'wifi')
+    wifi_residual_m: float | None
+    hypotheses: int
+    fingerprints_moved: int
+    version: int | None  # the version published by the merge (None: not published)
+    site_cloud_points: int
+    floorplans: list[str]
+    floors: list[FloorFit] = field(default_factory=list)  # how each survey floor fits the site
+    trajectories: list[str] = field(default_factory=list)  # trajectory assets written (site frame)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready (the keys of `dungeon align --json`)."""
+        return asdict(self)
+
+
+def record_refusal(store: Any, survey_id: int, exc: AlignmentError, *, who: str, builder: str) -> dict:
+    """Keep a refused alignment in the survey's meta (``refused_alignments``): who, when, the placement, why."""
+    cand = getattr(exc, "candidate", None)
+    entry = {"at_utc": time.time(), "by": who or "unknown", "reason": exc.message, "builder": builder,
+             "placement": None if cand is None else cand.as_dict()}
+    with store.transaction():
+        meta = dict(store.survey(int(survey_id)).get("meta") or {})
+        meta["refused_alignments"] = [*meta.get("refused_alignments", []), entry]
+        store.update_survey(int(survey_id), meta=meta)
+    return entry
 
 
 def align_survey(
@@ -26,14 +67,15 @@ def align_survey(
     progress: Any = None,
     map_progress: Any = None,
     merge: Any = None,
-) -> dict:
+    who: str = "",
+) -> AlignOutcome:
     """Align a survey (frame 'own') into the site frame, move its fingerprints, merge and publish.
 
     With ``extend_site`` the aligned cloud joins the site cloud and the floor plans are redrawn.
     ``merge(store, survey_id, ids) -> version`` publishes (``dungeon.workflows.surveys.merge_into_site``).
 
-    Nothing is written when the alignment is refused (:class:`AlignmentError`) or ambiguous.
-    Returns a summary: transform, fitness, RMSE, yaw, who decided, the version published.
+    When the alignment is refused (:class:`AlignmentError`, ambiguous included) only the refusal is
+    written (:func:`record_refusal`: ``who`` asked, when, which placement, why) and the error re-raised.
     """
     from dungeon.errors import ConflictError
     from dungeon.mapping import siteclouds as sc
@@ -51,7 +93,11 @@ def align_survey(
     tgt = sc.site_cloud(store, builder=builder, progress=step, map_progress=map_progress)
     survey_fps = store.load_table(survey_id=int(survey_id)) if use_wifi else None
     site_fps = store.load_table() if use_wifi else None
-    result = align_clouds(src, tgt, params=params, survey_fps=survey_fps, site_fps=site_fps, progress=step)
+    try:
+        result = align_clouds(src, tgt, params=params, survey_fps=survey_fps, site_fps=site_fps, progress=step)
+    except AlignmentError as exc:
+        record_refusal(store, int(survey_id), exc, who=who, builder=builder)
+        raise
     t = result.transform
     own = store.load_table(survey_id=int(survey_id))
     version = None
@@ -72,14 +118,15 @@ def align_survey(
         step("trajectories")
         trajectories = [n for n in (sc.store_trajectory(store, int(survey_id), t),
                                     _reference_trajectory(store, ref)) if n]
-    return {
-        "survey": int(survey_id), "reference_survey": int(ref["id"]), "transform": t.tolist(),
-        "yaw_deg": result.yaw_deg, "translation": t[:3, 3].tolist(), "fitness": result.fitness,
-        "rmse": result.rmse, "decided_by": result.decided_by, "wifi_residual_m": result.wifi_residual_m,
-        "hypotheses": len(result.hypotheses), "fingerprints_moved": int(len(own)), "version": version,
-        "site_cloud_points": int(len(merged)), "floorplans": plans,
-        "floors": [f.as_dict() for f in result.floors], "trajectories": trajectories,
-    }
+    return AlignOutcome(
+        survey=int(survey_id), reference_survey=int(ref["id"]), transform=t.tolist(), yaw_deg=float(result.yaw_deg),
+        translation=[float(v) for v in t[:3, 3]], fitness=float(result.fitness), rmse=float(result.rmse),
+        decided_by=str(result.decided_by),
+        wifi_residual_m=None if result.wifi_residual_m is None else float(result.wifi_residual_m),
+        hypotheses=len(result.hypotheses), fingerprints_moved=int(len(own)),
+        version=None if version is None else int(version), site_cloud_points=int(len(merged)),
+        floorplans=[str(p) for p in plans], floors=[FloorFit(**f.as_dict()) for f in result.floors],
+        trajectories=[str(n) for n in trajectories])
 
 
 def _reference_trajectory(store: Any, ref: dict) -> str | None:

@@ -18,7 +18,7 @@ import numpy as np
 from dungeon.errors import DungeonError, NotFoundError
 from dungeon.freshness.phone_refresh import phone_refreshes
 from dungeon.reporting.model import (AlignmentOverlay, BreakMark, Coverage, LoopMark, MappingDiagnostics,
-                                     SiteReport, SurveyRow)
+                                     RefusedAlignment, SiteReport, SurveyRow)
 from dungeon.reporting.table1 import day_of, site_start, site_table1
 from dungeon.types import arkit_to_site
 
@@ -47,12 +47,25 @@ def build_site_report(store: Any, *, hole_radius_m: float = 3.0, table1: bool = 
     mapping = [m for s in surveys if (m := _mapping(s, notes)) is not None]
     level = plans[0].level_z if plans else None
     alignments = [a for s in surveys if (a := _alignment(store, s, level, notes)) is not None]
+    refused = [r for s in surveys for r in _refusals(s)]
     return SiteReport(
         site=store.site, created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         current_version=store.current_version(), plan=_plan_info(plans, _site_floors(store)), surveys=rows, versions=versions,
         table1=t1, mapping=mapping, alignments=alignments, coverage=_coverage(store, plans, hole_radius_m),
-        health=_health(store, notes), notes=notes, phone_refreshes=phone_refreshes(store),
+        health=_health(store, notes), notes=notes, phone_refreshes=phone_refreshes(store), refused=refused,
     )
+
+
+def _refusals(survey: dict) -> list[RefusedAlignment]:
+    """The refused alignments recorded in a survey (``meta["refused_alignments"]``, see sitealign)."""
+    out = []
+    for r in (survey.get("meta") or {}).get("refused_alignments", []):
+        p = r.get("placement") or {}
+        out.append(RefusedAlignment(survey=int(survey["id"]), at_utc=r.get("at_utc"), by=str(r.get("by", "unknown")),
+                                    reason=str(r.get("reason", "")), builder=r.get("builder"),
+                                    yaw_deg=p.get("yaw_deg"), translation=p.get("translation"),
+                                    fitness=p.get("fitness")))
+    return out
 
 
 def _surveys(surveys: list[dict], t0: float | None) -> list[SurveyRow]:
@@ -60,7 +73,8 @@ def _surveys(surveys: list[dict], t0: float | None) -> list[SurveyRow]:
     for i, s in enumerate(surveys):
         al = (s.get("meta") or {}).get("alignment")
         if s["frame"] != "site":
-            status = "own frame: not aligned"
+            refused = (s.get("meta") or {}).get("refused_alignments") or []
+            status = "own frame: not aligned" + (f" (alignment refused {len(refused)}x, see below)" if refused else "")
         elif s.get("kind") == "phone":
             pl = (s.get("meta") or {}).get("placement") or {}
             status = f"phone-only walk: estimated positions (68 % radius median {pl.get('sigma_median_m', '?')} m)"
@@ -161,7 +175,7 @@ def _alignment(store: Any, survey: dict, level_z: float | None, notes: list[str]
     if not al or survey["frame"] != "site":
         return None
     from dungeon.mapping.quickcloud import read_ply
-    from dungeon.mapping.siteclouds import survey_cloud_name
+    from dungeon.mapping.siteclouds import survey_cloud_name, trajectory_asset_name
 
     try:
         data, _, _ = store.get_asset(survey_cloud_name(int(survey["id"])))
@@ -176,10 +190,17 @@ def _alignment(store: Any, survey: dict, level_z: float | None, notes: list[str]
             p = p[(p[:, 2] >= level_z + 0.3) & (p[:, 2] <= level_z + 1.8)]
         pts = p[np.random.default_rng(0).permutation(len(p))[:MAX_CLOUD], :2]
     fps = store.load_table(survey_id=int(survey["id"]))
+    try:  # the trajectory `dungeon align` stored in the site frame
+        doc = json.loads(store.get_asset(trajectory_asset_name(int(survey["id"])))[0])
+        track = np.asarray(doc["positions"], float).reshape(-1, 3)[:, :2]
+    except NotFoundError:
+        notes.append(f"survey {survey['id']}: no stored trajectory, its alignment figure shows no track")
+        track = np.zeros((0, 2))
     return AlignmentOverlay(survey=int(survey["id"]), fitness=al.get("fitness"), rmse_m=al.get("rmse"),
                             yaw_deg=al.get("yaw_deg"), decided_by=al.get("decided_by"),
                             wifi_residual_m=al.get("wifi_residual_m"), points_xy=pts,
-                            fingerprints_xy=np.asarray(fps.positions, float)[:, :2])
+                            fingerprints_xy=np.asarray(fps.positions, float)[:, :2],
+                            trajectory_xy=_thin(track, MAX_TRACK))
 
 
 def _coverage(store: Any, plans: list, radius_m: float) -> Coverage | None:

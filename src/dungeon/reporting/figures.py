@@ -177,6 +177,10 @@ def plot_alignment(view: PlanView, a: AlignmentOverlay, path: Path) -> Path:
         p = view.xy(a.points_xy)
         ax.scatter(p[:, 0], p[:, 1], s=2.0, c="magenta", alpha=0.7, lw=0, zorder=2,
                    label=f"survey {a.survey} cloud (wall band)")
+    if len(a.trajectory_xy):
+        t = view.xy(a.trajectory_xy)
+        ax.plot(t[:, 0], t[:, 1], "-", color="tab:blue", lw=1.2, alpha=0.9, zorder=2.5,
+                label=f"survey {a.survey} trajectory (stored, site frame)")
     if len(a.fingerprints_xy):
         f = view.xy(a.fingerprints_xy)
         ax.scatter(f[:, 0], f[:, 1], s=10, c="tab:orange", edgecolors="k", linewidths=0.3, zorder=3,

@@ -57,10 +57,10 @@ def _e(v: Any) -> str:
 
 
 def _table(head: Sequence[str], rows: Iterable[Sequence[Any]], cls: str = "") -> str:
-    out = [f'<table class="{cls}"><thead><tr>' + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr></thead><tbody>"]
+    out = [f'<div class="scroll"><table class="{cls}"><thead><tr>' + "".join(f"<th>{_e(h)}</th>" for h in head) + "</tr></thead><tbody>"]
     for r in rows:
         out.append("<tr>" + "".join(c if str(c).startswith("<td") else f"<td>{_e(c)}</td>" for c in r) + "</tr>")
-    return "".join(out) + "</tbody></table>"
+    return "".join(out) + "</tbody></table></div>"
 
 
 def _figure(name: str, files: dict[str, Path], caption: str) -> str:
@@ -126,7 +126,15 @@ def render_html(rep: SiteReport, files: dict[str, Path]) -> str:
             [[a.survey, fmt(a.fitness), fmt(a.rmse_m), fmt(a.yaw_deg, 1), a.decided_by or "-", fmt(a.wifi_residual_m)]
              for a in rep.alignments]))
         for a in rep.alignments:
-            parts.append(_figure(f"alignment-{a.survey}", files, f"Survey {a.survey}'s cloud over the site plan"))
+            parts.append(_figure(f"alignment-{a.survey}", files,
+                                 f"Survey {a.survey}'s cloud, fingerprints and stored trajectory over the site plan"))
+    if rep.refused:
+        parts.append("<h2 id='refused'>Refused alignments</h2>" + _table(
+            ["survey", "when (UTC)", "by", "placement refused (yaw °, x, y m, fitness)", "cloud", "why"],
+            [[r.survey, _utc(r.at_utc), r.by,
+              "-" if r.yaw_deg is None else f"{r.yaw_deg:.1f}°, " + ", ".join(f"{v:.2f}" for v in (r.translation or [])[:2])
+              + f", fitness {fmt(r.fitness)}", r.builder or "-", f'<td class="why">{_e(r.reason)}</td>']
+             for r in rep.refused], "refused"))
     if rep.health is not None:
         s = rep.health.summary
         parts.append("<h2 id='health'>Health</h2><p>" + _e(
@@ -165,9 +173,11 @@ PAGE = """<!DOCTYPE html>
 body {{ font: 14px/1.45 system-ui, sans-serif; margin: 2em auto; max-width: 1100px; padding: 0 1em; color: #222; }}
 h1 {{ margin-bottom: 0.2em; }} h2 {{ margin-top: 1.8em; border-bottom: 1px solid #ddd; }}
 .meta, .note, figcaption {{ color: #666; font-size: 0.92em; }}
+.scroll {{ max-width: 100%; overflow-x: auto; }}  /* a wide table scrolls inside the page, never past it */
 table {{ border-collapse: collapse; margin: 0.6em 0; }}
 th, td {{ border: 1px solid #ddd; padding: 3px 8px; text-align: right; white-space: nowrap; }}
 th {{ background: #f4f4f4; }} td:nth-child(2) {{ text-align: left; }}
+td.why {{ text-align: left; white-space: normal; min-width: 24em; }}
 figure {{ margin: 1em 0; }} img {{ max-width: 100%; border: 1px solid #eee; }}
 </style></head>
 <body>

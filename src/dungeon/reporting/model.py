@@ -106,12 +106,27 @@ class AlignmentOverlay:
     wifi_residual_m: float | None
     points_xy: np.ndarray  # (M, 2) site metres, subsampled
     fingerprints_xy: np.ndarray  # (K, 2) the survey's fingerprints, site metres
+    trajectory_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # its stored trajectory, site metres
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form (the drawn points are not repeated)."""
         return {"survey": self.survey, "fitness": self.fitness, "rmse_m": self.rmse_m, "yaw_deg": self.yaw_deg,
                 "decided_by": self.decided_by, "wifi_residual_m": self.wifi_residual_m,
-                "points_drawn": int(len(self.points_xy))}
+                "points_drawn": int(len(self.points_xy)), "trajectory_points": int(len(self.trajectory_xy))}
+
+
+@dataclass(frozen=True)
+class RefusedAlignment:
+    """An alignment refused and recorded in the survey: who asked, when, the placement refused, why."""
+
+    survey: int
+    at_utc: float | None
+    by: str
+    reason: str
+    builder: str | None
+    yaw_deg: float | None  # the refused placement (None: refused before one was chosen)
+    translation: list[float] | None
+    fitness: float | None
 
 
 @dataclass
@@ -152,6 +167,7 @@ class SiteReport:
     notes: list[str] = field(default_factory=list)  # what could not be shown, and why
     figures: dict[str, str] = field(default_factory=dict)  # figure name -> PNG file name
     phone_refreshes: list[dict[str, Any]] = field(default_factory=list)  # dungeon.freshness.phone_refresh
+    refused: list[RefusedAlignment] = field(default_factory=list)  # alignments refused, oldest first
 
     def to_dict(self) -> dict[str, Any]:
         """The report.json object."""
@@ -160,6 +176,7 @@ class SiteReport:
             "plan": self.plan, "surveys": [asdict(s) for s in self.surveys], "versions": self.versions,
             "table1": [r.to_dict() for r in self.table1], "mapping": [m.to_dict() for m in self.mapping],
             "alignments": [a.to_dict() for a in self.alignments],
+            "refused_alignments": [asdict(r) for r in self.refused],
             "coverage": None if self.coverage is None else self.coverage.to_dict(),
             "health": None if self.health is None else self.health.to_dict(), "notes": list(self.notes), "figures": dict(self.figures),
             "phone_refreshes": list(self.phone_refreshes),

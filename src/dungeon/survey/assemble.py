@@ -8,7 +8,7 @@ fingerprint a bound on its pairing error in seconds.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Sequence
 
 import numpy as np
@@ -17,7 +17,7 @@ from dungeon.config import Config, setting
 from dungeon.errors import InputError
 from dungeon.recordings.lidar import LidarRecording
 from dungeon.recordings.wifi_csv import WifiCapture
-from dungeon.survey.baseline import _stats, exact_second_join
+from dungeon.survey.baseline import ExactSecondJoin, _stats, exact_second_join
 from dungeon.survey.clock import ClockEstimate, check_overlap, estimate_offset
 from dungeon.survey.pairing import interpolate, smoothed_speed
 from dungeon.survey.windows import aggregate, filter_ssids
@@ -36,6 +36,30 @@ class SurveyOptions(Config):
     offset_search_s: float = setting(5.0, help="Search +-this many seconds when estimating the offset.", gt=0)
 
 
+@dataclass(frozen=True)
+class PairingStats:
+    """How a survey's scans got positions: counts, and the pairing error bound (s, m) of those paired."""
+
+    wifi_ticks: int
+    fresh_scans: int
+    windows: int
+    paired: int
+    paired_fraction: float
+    outside_trajectory: int  # windows outside the camera's time range
+    refused_gap: int  # windows across a camera gap longer than max_gap_s
+    max_gap_s: float
+    bound_s_median: float | None
+    bound_s_p95: float | None
+    bound_s_max: float | None
+    bound_m_median: float | None
+    bound_m_p95: float | None
+    bound_m_max: float | None
+
+    def as_dict(self) -> dict:
+        """JSON-ready (flat keys, as stored in a survey's meta)."""
+        return asdict(self)
+
+
 @dataclass
 class Survey:
     """The paired fingerprints (site-frame axes, z up) and everything needed to judge them."""
@@ -43,8 +67,8 @@ class Survey:
     table: FingerprintTable
     pair_errors_s: np.ndarray
     clock: ClockEstimate
-    stats: dict
-    baseline: dict
+    stats: PairingStats
+    baseline: ExactSecondJoin
     freqs: dict[str, int] = field(default_factory=dict)
     start_utc: float = float("nan")
     end_utc: float = float("nan")
@@ -101,18 +125,12 @@ def assemble(capture: WifiCapture, rec: LidarRecording, options: SurveyOptions |
         meta={"clock": "camera", "window_s": o.window_s},
     )
     err_m = bound * np.nan_to_num(speed, nan=0.0)
-    stats = {
-        "wifi_ticks": capture.rows["ticks"],
-        "fresh_scans": len(scans),
-        "windows": len(windows),
-        "paired": int(keep.sum()),
-        "paired_fraction": float(keep.mean()) if len(keep) else 0.0,
-        "outside_trajectory": ip.outside,
-        "refused_gap": ip.across_gap,
-        "max_gap_s": o.max_gap_s,
-        **_stats("bound_s", bound[keep]),
-        **_stats("bound_m", err_m[keep]),
-    }
+    stats = PairingStats(
+        wifi_ticks=int(capture.rows["ticks"]), fresh_scans=len(scans), windows=len(windows), paired=int(keep.sum()),
+        paired_fraction=float(keep.mean()) if len(keep) else 0.0, outside_trajectory=int(ip.outside),
+        refused_gap=int(ip.across_gap), max_gap_s=float(o.max_gap_s),
+        **_stats("bound_s", bound[keep]), **_stats("bound_m", err_m[keep]),
+    )
     baseline = exact_second_join(capture, rec, offset_s=clock.offset_s)
     return Survey(
         table=table, pair_errors_s=bound[keep], clock=clock, stats=stats, baseline=baseline,

@@ -8,6 +8,8 @@ our best estimate of when its readings were actually taken (their last-seen time
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
+
 import numpy as np
 
 from dungeon.recordings.lidar import LidarRecording
@@ -15,7 +17,25 @@ from dungeon.recordings.wifi_csv import WifiCapture
 from dungeon.survey.pairing import interpolate
 
 
-def exact_second_join(capture: WifiCapture, rec: LidarRecording, *, offset_s: float = 0.0) -> dict:
+@dataclass(frozen=True)
+class ExactSecondJoin:
+    """How the original app's exact-second join pairs a capture: rows joined and their errors (s, m)."""
+
+    ticks: int
+    rows_joined: int
+    error_s_median: float | None
+    error_s_p95: float | None
+    error_s_max: float | None
+    error_m_median: float | None
+    error_m_p95: float | None
+    error_m_max: float | None
+
+    def as_dict(self) -> dict:
+        """JSON-ready (flat keys, as stored in a survey's meta)."""
+        return asdict(self)
+
+
+def exact_second_join(capture: WifiCapture, rec: LidarRecording, *, offset_s: float = 0.0) -> ExactSecondJoin:
     """Rows the original join would produce and how far (s, m) each is from its readings' time."""
     sub = float(rec.clock_info.get("subsecond_offset_s", 0.0) or 0.0)
     orig_s = rec.times_ns.astype(np.float64) * 1e-9 - sub  # the original's anchoring
@@ -40,12 +60,8 @@ def exact_second_join(capture: WifiCapture, rec: LidarRecording, *, offset_s: fl
         err_s.append(abs(assigned - measured))
         p = interpolate(traj, np.array([measured]), max_gap_s=np.inf).positions[0]
         err_m.append(float(np.linalg.norm(mean_pos[i] - p)) if np.all(np.isfinite(p)) else np.nan)
-    return {
-        "ticks": len(capture.ticks),
-        "rows_joined": matched,
-        **_stats("error_s", np.asarray(err_s)),
-        **_stats("error_m", np.asarray(err_m)),
-    }
+    return ExactSecondJoin(ticks=len(capture.ticks), rows_joined=matched, **_stats("error_s", np.asarray(err_s)),
+                           **_stats("error_m", np.asarray(err_m)))
 
 
 def _stats(name: str, v: np.ndarray) -> dict:

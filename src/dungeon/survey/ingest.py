@@ -18,7 +18,8 @@ from dungeon.errors import ConfigError, ConflictError, InputError
 from dungeon.fingerprints.store import SiteStore, open_site_for_write, site_path
 from dungeon.recordings.base import FORMATS, get_reader
 from dungeon.recordings.lidar import read_lidar
-from dungeon.survey.assemble import Survey, SurveyOptions, assemble
+from dungeon.survey.assemble import PairingStats, Survey, SurveyOptions, assemble
+from dungeon.survey.baseline import ExactSecondJoin
 from dungeon.survey.clock import ClockEstimate
 from dungeon.types import FingerprintTable, Trajectory
 
@@ -68,16 +69,18 @@ class SurveyIngest(ImportResult):
     """A WiFi capture + a MultiScan recording stored as one survey (`dungeon ingest`)."""
 
     clock: ClockEstimate | None = None  # the phone-to-camera offset
-    pairing: dict[str, Any] = field(default_factory=dict)  # how scans got positions (Survey.stats)
-    exact_second_join: dict[str, Any] = field(default_factory=dict)  # the original app's join, for comparison
+    pairing: PairingStats | None = None  # how scans got positions (Survey.stats)
+    exact_second_join: ExactSecondJoin | None = None  # the original app's join, for comparison
     warnings: list[str] = field(default_factory=list)
     trajectory: dict[str, Any] | None = None  # the corrected trajectory used, and how far it moved the poses
 
     def as_dict(self) -> dict:
         """JSON-ready."""
         return super().as_dict() | {
-            "clock": None if self.clock is None else self.clock.as_dict(), "pairing": self.pairing,
-            "exact_second_join": self.exact_second_join, "warnings": self.warnings, "trajectory": self.trajectory}
+            "clock": None if self.clock is None else self.clock.as_dict(),
+            "pairing": None if self.pairing is None else self.pairing.as_dict(),
+            "exact_second_join": None if self.exact_second_join is None else self.exact_second_join.as_dict(),
+            "warnings": self.warnings, "trajectory": self.trajectory}
 
 
 def publish_after(store: SiteStore, survey_ids: Sequence[int], new_ids: np.ndarray, note: str) -> int:
@@ -292,19 +295,19 @@ def prepare_survey(
         cb = (lambda what, n: progress(f"checking {what} stream", n, len(rec))) if progress else None
         frames = rec.count_frames(cb)
     survey = assemble(cap, rec, options)
-    if survey.stats["paired"] == 0:
+    if survey.stats.paired == 0:
         raise InputError(
-            f"no scan got a position ({survey.stats['outside_trajectory']} outside the camera time range, "
-            f"{survey.stats['refused_gap']} across gaps > {survey.stats['max_gap_s']} s)",
+            f"no scan got a position ({survey.stats.outside_trajectory} outside the camera time range, "
+            f"{survey.stats.refused_gap} across gaps > {survey.stats.max_gap_s} s)",
             path=Path(wifi),
         )
     warnings = list(rec.warnings) + list(cap.warnings)
     if cap.rows["blank_lines"]:
         warnings.append(f"skipped {cap.rows['blank_lines']} blank lines in {Path(wifi).name}")
-    if survey.stats["outside_trajectory"] or survey.stats["refused_gap"]:
+    if survey.stats.outside_trajectory or survey.stats.refused_gap:
         warnings.append(
-            f"{survey.stats['outside_trajectory']} scans outside the camera time range and "
-            f"{survey.stats['refused_gap']} across camera gaps > {survey.stats['max_gap_s']} s got no position"
+            f"{survey.stats.outside_trajectory} scans outside the camera time range and "
+            f"{survey.stats.refused_gap} across camera gaps > {survey.stats.max_gap_s} s got no position"
         )
     return IngestPlan(survey, Path(wifi), Path(multiscan), rec.id, rec.device, tz, frames, warnings, traj_info)
 
@@ -333,8 +336,8 @@ def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, al
                 clock_offset_s=s.clock.offset_s, frame=frame,
                 meta={
                     "multiscan": str(plan.multiscan_path.resolve()), "wifi": str(plan.wifi_path.resolve()),
-                    "recording_id": plan.recording_id, "clock": s.clock.as_dict(), "pairing": s.stats,
-                    "exact_second_join": s.baseline, "depth_frames": plan.depth_frames,
+                    "recording_id": plan.recording_id, "clock": s.clock.as_dict(), "pairing": s.stats.as_dict(),
+                    "exact_second_join": s.baseline.as_dict(), "depth_frames": plan.depth_frames,
                     "times": "camera clock (UTC s)", "positions": positions, **extra,
                 },
                 allow_duplicate=allow_duplicate,
@@ -346,7 +349,59 @@ def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, al
                         trajectory=plan.trajectory)
 
 
-def site_info(data_dir: str | Path | None, site: str, *, version: int | None = None, top_aps: int | None = None) -> dict:
+@dataclass(frozen=True)
+class Extent:
+    """The bounding box of a site's fingerprints (site frame, metres)."""
+
+    min: list[float]
+    max: list[float]
+    size: list[float]
+
+
+@dataclass(frozen=True)
+class SurveySummary:
+    """One survey of a site as `dungeon info` lists it."""
+
+    id: int
+    name: str
+    format: str
+    device: str | None
+    start_utc: float | None
+    end_utc: float | None
+    timezone: str | None
+    clock_offset_s: float | None
+    frame: str
+    fingerprints: int
+    sources: int  # source files recorded
+    in_version: int  # its fingerprints in the version summarised
+
+
+@dataclass(frozen=True)
+class SiteInfo:
+    """Summary of a site at one version (`dungeon info`)."""
+
+    site: str
+    version: int | None
+    fingerprints: int
+    access_points: int
+    stored_fingerprints: int
+    stored_access_points: int
+    readings: int
+    aps_per_fingerprint_median: float | None
+    fingerprints_without_readings: int
+    extent: Extent | None
+    floors: list[int]
+    surveys: list[SurveySummary]
+    versions: list[dict[str, Any]]  # the store's version rows: id, parent_id, created_at, note, fingerprints, current
+    ap_coverage: list[dict[str, Any]]  # per AP: bssid, ssid, freq, fingerprints, coverage, rssi_min/max/mean
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready (the keys of `dungeon info --json`)."""
+        return dataclasses.asdict(self)
+
+
+def site_info(data_dir: str | Path | None, site: str, *, version: int | None = None,
+              top_aps: int | None = None) -> SiteInfo:
     """Summary of a site: surveys, versions, fingerprints, access points, extent, per-AP coverage."""
     with SiteStore.open(data_dir, site, readonly=True) as store:
         v = store._resolve_version(version)
@@ -360,29 +415,22 @@ def site_info(data_dir: str | Path | None, site: str, *, version: int | None = N
     extent = None
     if n:
         lo, hi = table.positions.min(0), table.positions.max(0)
-        extent = {"min": lo.tolist(), "max": hi.tolist(), "size": (hi - lo).tolist()}
+        extent = Extent(lo.tolist(), hi.tolist(), (hi - lo).tolist())
     heard = (~np.isnan(table.rssi)).sum(1) if n else np.zeros(0)
-    return {
-        "site": site,
-        "version": v,
-        "fingerprints": n,
-        "access_points": len(table.bssids),
-        "stored_fingerprints": int(total_fp),
-        "stored_access_points": int(total_ap),
-        "readings": int(heard.sum()),
-        "aps_per_fingerprint_median": float(np.median(heard)) if n else None,
-        "fingerprints_without_readings": int((heard == 0).sum()),
-        "extent": extent,
-        "floors": sorted({int(f) for f in table.floors}) if n else [],
-        "surveys": [
-            {k: s[k] for k in ("id", "name", "format", "device", "start_utc", "end_utc", "timezone",
-                               "clock_offset_s", "frame", "fingerprints")}
-            | {"sources": len(s["sources"]), "in_version": int(np.isin(table.survey_ids, [s["id"]]).sum()) if n else 0}
-            for s in surveys
-        ],
-        "versions": [{k: x[k] for k in ("id", "parent_id", "created_at", "note", "fingerprints", "current")} for x in versions],
-        "ap_coverage": aps[:top_aps] if top_aps else aps,
-    }
+    return SiteInfo(
+        site=site, version=v, fingerprints=n, access_points=len(table.bssids), stored_fingerprints=int(total_fp),
+        stored_access_points=int(total_ap), readings=int(heard.sum()),
+        aps_per_fingerprint_median=float(np.median(heard)) if n else None,
+        fingerprints_without_readings=int((heard == 0).sum()), extent=extent,
+        floors=sorted({int(f) for f in table.floors}) if n else [],
+        surveys=[SurveySummary(**{k: s[k] for k in ("id", "name", "format", "device", "start_utc", "end_utc", "timezone",
+                                                    "clock_offset_s", "frame", "fingerprints")},
+                               sources=len(s["sources"]),
+                               in_version=int(np.isin(table.survey_ids, [s["id"]]).sum()) if n else 0)
+                 for s in surveys],
+        versions=[{k: x[k] for k in ("id", "parent_id", "created_at", "note", "fingerprints", "current")} for x in versions],
+        ap_coverage=aps[:top_aps] if top_aps else aps,
+    )
 
 
 def _ap_coverage(store: SiteStore, version: int | None) -> list[dict]:

@@ -194,7 +194,8 @@ def stage_align(state: DemoState, day: int, params: Any = None, builder: str = "
         raise StageError(f"day {day} was not ingested")
     try:
         res = align_and_merge(state.data_dir, SITE, sid, params=params, builder=builder, use_wifi=True,
-                              publish=False, extend_site=False, progress=progress, map_progress=map_progress)
+                              publish=False, extend_site=False, progress=progress, map_progress=map_progress,
+                              who="dungeon demo")
     except AlignmentError as err:  # refused: still report how far off the refused placement was
         cand = getattr(err, "candidate", None)
         if cand is not None:

@@ -24,7 +24,7 @@ from dungeon.survey.ingest import IngestPlan, SurveyIngest, prepare_survey, stor
 from dungeon.workflows.progress import Counter, StageBars
 
 if TYPE_CHECKING:
-    from dungeon.mapping.align import FloorFit
+    from dungeon.mapping.sitealign import AlignOutcome
 
 
 def ingest_survey(
@@ -64,51 +64,6 @@ def floorplan_from_map(store: SiteStore) -> list[str]:
     return []
 
 
-@dataclass(frozen=True)
-class AlignOutcome:
-    """A survey aligned into the site frame (and merged when published)."""
-
-    survey: int
-    reference_survey: int
-    transform: list[list[float]]  # 4x4, the survey's own frame -> the site frame
-    yaw_deg: float
-    translation: list[float]
-    fitness: float
-    rmse: float
-    decided_by: str  # which evidence chose among the hypotheses (e.g. 'icp', 'wifi')
-    wifi_residual_m: float | None
-    hypotheses: int
-    fingerprints_moved: int
-    version: int | None  # the version published by the merge (None: not published)
-    site_cloud_points: int
-    floorplans: list[str]
-    floors: list["FloorFit"] = field(default_factory=list)  # how each survey floor fits the site
-    trajectories: list[str] = field(default_factory=list)  # trajectory assets written (site frame)
-
-    @classmethod
-    def from_summary(cls, res: dict[str, Any]) -> "AlignOutcome":
-        """From the summary :func:`dungeon.mapping.sitealign.align_survey` returns."""
-        from dungeon.mapping.align import FloorFit
-
-        version = res["version"]
-        return cls(
-            survey=int(res["survey"]), reference_survey=int(res["reference_survey"]),
-            transform=[[float(v) for v in row] for row in res["transform"]], yaw_deg=float(res["yaw_deg"]),
-            translation=[float(v) for v in res["translation"]], fitness=float(res["fitness"]),
-            rmse=float(res["rmse"]), decided_by=str(res["decided_by"]),
-            wifi_residual_m=None if res["wifi_residual_m"] is None else float(res["wifi_residual_m"]),
-            hypotheses=int(res["hypotheses"]), fingerprints_moved=int(res["fingerprints_moved"]),
-            version=None if version is None else int(version), site_cloud_points=int(res["site_cloud_points"]),
-            floorplans=[str(p) for p in res["floorplans"]],
-            floors=[FloorFit(**f) for f in res.get("floors", [])],
-            trajectories=[str(t) for t in res.get("trajectories", [])],
-        )
-
-    def as_dict(self) -> dict[str, Any]:
-        """JSON-ready (the keys of `dungeon align --json`)."""
-        return asdict(self)
-
-
 def merge_into_site(store: SiteStore, survey_id: int, ids: np.ndarray) -> int:
     """Publish an aligned survey's fingerprints: merged into the site (newer supersede older nearby)."""
     from dungeon.fingerprints.merge import merge_survey
@@ -119,20 +74,20 @@ def merge_into_site(store: SiteStore, survey_id: int, ids: np.ndarray) -> int:
 def align_and_merge(
     data_dir: str | Path | None, site: str, survey_id: int, *, params: Any = None, builder: str = "quick",
     use_wifi: bool = True, publish: bool = True, extend_site: bool = True,
-    progress: Callable[[str], None] | None = None, map_progress: StageBars | None = None,
-) -> AlignOutcome:
+    progress: Callable[[str], None] | None = None, map_progress: StageBars | None = None, who: str = "",
+) -> "AlignOutcome":
     """Register a later survey into the site frame, move its fingerprints, merge and publish.
 
-    Nothing is written when the alignment is refused (:class:`dungeon.errors.AlignmentError`).
+    A refused alignment (:class:`dungeon.errors.AlignmentError`) is only recorded in the survey:
+    who asked (``who``), when, the placement refused and why; nothing else is written.
     ``progress`` gets a short text per phase; ``map_progress`` drives `dungeon map` when a cloud is built.
     """
     from dungeon.mapping.sitealign import align_survey
 
     with SiteStore.open(data_dir, site) as store:
-        res = align_survey(store, int(survey_id), params=params, builder=builder, use_wifi=use_wifi,
-                           publish=publish, merge=merge_into_site, extend_site=extend_site, progress=progress,
-                           map_progress=map_progress)
-    return AlignOutcome.from_summary(res)
+        return align_survey(store, int(survey_id), params=params, builder=builder, use_wifi=use_wifi,
+                            publish=publish, merge=merge_into_site, extend_site=extend_site, progress=progress,
+                            map_progress=map_progress, who=who)
 
 
 @dataclass(frozen=True)
