@@ -84,9 +84,9 @@ def bench_pairing(day: Path, tz: str = "America/New_York") -> None:
         k = np.abs(heard[:, None] - st[None, :]).argmin(1)
         e_heard = np.linalg.norm(s.table.positions - pos_at(heard), axis=1)
         e_done = np.linalg.norm(s.table.positions - pos_at(st[k]), axis=1)
-        print(f"ours ({label}; used {s.clock.offset_s:+.2f} s, {s.clock.method}): {s.stats['paired']} of "
-              f"{s.stats['windows']} scans paired; vs when heard: {line('', e_heard)}; "
-              f"vs scan completion: {line('', e_done)}; declared bound median {s.stats['bound_s_median']:.2f} s")
+        print(f"ours ({label}; used {s.clock.offset_s:+.2f} s, {s.clock.method}): {s.stats.paired} of "
+              f"{s.stats.windows} scans paired; vs when heard: {line('', e_heard)}; "
+              f"vs scan completion: {line('', e_done)}; declared bound median {s.stats.bound_s_median:.2f} s")
     # the original exact-second join
     sub = rec.clock_info["subsecond_offset_s"]
     orig = rec.times_ns.astype(np.float64) * 1e-9 - sub
