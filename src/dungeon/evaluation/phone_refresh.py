@@ -148,14 +148,14 @@ def run_phone_refresh(folder: str | Path, config: PhoneRefreshConfig | None = No
         radius = np.concatenate(radii)
         est = stack_tables(est_parts)
         estimated_map = join_estimated(map_table, est, radius, cfg.join)
+        joined = estimated_keep(radius, cfg.join)
         t, p, q = np.vstack(truth), np.vstack(placed_xy), np.vstack(per_scan_xy)
         err = np.linalg.norm(p[:, :2] - t[:, :2], axis=1)
         placement = {"scans": int(len(err)), "mean_2d": summarize(p, t)["mean_2d"],
                      "per_scan_mean_2d": summarize(q, t)["mean_2d"],
                      "coverage": float(np.mean(err <= radius)),
-                     "joined": int(estimated_keep(radius, cfg.join).sum()),
-                     "joined_mean_2d": float(np.mean(err[estimated_keep(radius, cfg.join)]))
-                     if estimated_keep(radius, cfg.join).any() else math.nan}
+                     "joined": int(joined.sum()),
+                     "joined_mean_2d": float(np.mean(err[joined])) if joined.any() else math.nan}
     with_estimated = evaluate_tables(default_localizer(), estimated_map, test_table).metrics
     return PhoneRefreshResult(folder.name, {"map": len(map_tr), "phone": len(phone_tr), "test": len(test_tr)},
                               _short(base), _short(with_true), _short(with_estimated), placement, refused)

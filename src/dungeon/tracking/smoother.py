@@ -13,7 +13,8 @@ p(x_i | 1..i) p(x_i | i..n) / p(fix_i | x_i): every forward particle is weighted
 density (bandwidth ``bandwidth_m``) of the backward cloud at its position, and every backward
 particle by the forward cloud's, each divided by the fix's likelihood (counted once, not twice),
 and the two weighted clouds are pooled half and half (:func:`dungeon.tracking.kernels.two_filter_weights`).
-Where one pass has no particles yet (before its first fix) the other answers alone.
+Where one pass has no particles yet (before its first fix), or its particles were just drawn
+around this scan's fix (its first fix, or a restart after a lost track), the other answers alone.
 
 The answer per scan is the pooled cloud's weighted mean, and its uncertainty the radius of the
 ``uncertainty_quantile`` circle of the cloud's covariance (as the tracker's), times
@@ -135,6 +136,8 @@ def smooth_walk(times: np.ndarray, estimates: Sequence[Estimate], steps: WalkSte
         if f is None and b is None:
             sources.append("none")
             continue
+        if f is not None and b is not None and (f[2] or b[2]):  # a cloud drawn from this fix: the other alone
+            f, b = (None, b) if f[2] and not b[2] else (f, None)
         if f is not None and b is not None:
             fix = _fix_of(estimates[i], tracker)
             fx, fy, fsig = fix if fix is not None else (0.0, 0.0, 0.0)
@@ -146,7 +149,7 @@ def smooth_walk(times: np.ndarray, estimates: Sequence[Estimate], steps: WalkSte
             w = np.concatenate([wf, wb])
             sources.append("both")
         else:
-            xy, w = (f if f is not None else b)
+            xy, w = (f if f is not None else b)[:2]
             xy = xy[:2]
             sources.append("forward" if f is not None else "backward")
         w = w / w.sum()
@@ -181,9 +184,10 @@ def _fix_of(est: Estimate, config: FusedConfig) -> tuple[float, float, float] | 
 
 
 def _run_pass(times: np.ndarray, estimates: Sequence[Estimate], steps: Steps, walls: WallMap | None,
-              config: FusedConfig, absolute: bool) -> list[tuple[np.ndarray, np.ndarray] | None]:
+              config: FusedConfig, absolute: bool) -> list[tuple[np.ndarray, np.ndarray, bool] | None]:
     """One particle-filter pass: per scan the particles (4, N: x, y, offset, scale) and weights after
-    its fix (None before the first fix)."""
+    its fix, and whether they were just drawn from that fix (a start or a restart); None before the
+    first fix."""
     pf = ParticleFilter(config.particles, walls, seed=config.seed,
                         uncertainty_quantile=config.kalman.uncertainty_quantile, absolute_heading=absolute)
     pending = steps
@@ -193,11 +197,13 @@ def _run_pass(times: np.ndarray, estimates: Sequence[Estimate], steps: Steps, wa
         if pf.initialised:
             pf.predict(apply, t)
         fix = _fix_of(est, config)
+        fresh = False
         if fix is not None:
             x, y, r = fix
             if pf.initialised:
-                pf.update(t, np.array([x, y]), r)
+                fresh = pf.update(t, np.array([x, y]), r) == "reset"
             else:
                 pf.initialise(t, np.array([x, y]), r * pf.sigma_per_radius)
-        out.append((pf.p.copy(), pf.w.copy()) if pf.initialised else None)
+                fresh = True
+        out.append((pf.p.copy(), pf.w.copy(), fresh) if pf.initialised else None)
     return out
