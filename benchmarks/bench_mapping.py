@@ -16,23 +16,12 @@ loop candidates are capped per fragment), labelled as such.
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
-
-import numpy as np
-
-
-def _ate(est: np.ndarray, truth: np.ndarray) -> float:
-    a, b = est - est.mean(0), truth - truth.mean(0)
-    u, _, vt = np.linalg.svd(a.T @ b)
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return float(np.sqrt(((a @ r.T - b) ** 2).sum(1).mean()))
 
 
 class _Memory:
@@ -92,6 +81,7 @@ def main() -> int:
 
     from dungeon.mapping.pipeline import MapConfig, map_recording
     from dungeon.simulate.scenario import simulate_scenario
+    from dungeon.workflows.demo_truth import map_error
 
     root = args.keep or Path(tempfile.mkdtemp(prefix="bench_mapping_"))
     try:
@@ -116,8 +106,8 @@ def main() -> int:
             res = map_recording(rec, root / "map", cfg)
         map_s, map_cpu = time.perf_counter() - t, _cpu_s() - cpu0
         rss_main = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        truth = np.array([json.loads(x)["location"] for x in (day / "truth" / "trajectory.jsonl").read_text().splitlines()])
-        before, after = _ate(res.raw.positions, truth), _ate(res.trajectory.positions, truth)
+        err = map_error(root / "map", day / "truth")  # frames paired by the device clock
+        before, after = err.raw_ate_m, err.corrected_ate_m
     finally:
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)

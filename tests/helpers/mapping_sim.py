@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dungeon.workflows.demo_truth import ate_m as ate  # noqa: F401 - the one ATE (RMSE after a rigid fit)
+
 BUILDING = {"width": 40.0, "depth": 30.0, "corridors_x": 2, "corridors_y": 2}
 
 
@@ -38,16 +40,6 @@ def truth_positions(day: Path) -> tuple[np.ndarray, np.ndarray]:
     """(times ns, true positions (N, 3) in the recording's ARKit frame) from ``truth/trajectory.jsonl``."""
     rows = [json.loads(line) for line in (day / "truth" / "trajectory.jsonl").read_text().splitlines() if line]
     return np.array([r["timestamp"] for r in rows], np.int64), np.array([r["location"] for r in rows], float)
-
-
-def ate(est: np.ndarray, truth: np.ndarray) -> float:
-    """Absolute trajectory error: RMSE after the best rigid (rotation + translation) alignment."""
-    a = est - est.mean(0)
-    b = truth - truth.mean(0)
-    u, _, vt = np.linalg.svd(a.T @ b)
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return float(np.sqrt(((a @ r.T - b) ** 2).sum(1).mean()))
 
 
 def make_pose(yaw: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:

@@ -13,10 +13,17 @@ from dungeon.cli import main
 
 @pytest.fixture(scope="module")
 def mapped(tmp_path_factory):
+    import contextlib
+    import io
+
     day = make_day()
     out = tmp_path_factory.mktemp("map")
-    code = main(["map", str(recording_dir(day)), "--out", str(out), "--workers", "1", "--json"])
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main(["map", str(recording_dir(day)), "--out", str(out), "--workers", "1", "--json",
+                     "--truth", str(day / "truth")])
     assert code == 0
+    (out.parent / f"{out.name}_summary.json").write_text(printed.getvalue())
     return day, out
 
 
@@ -40,6 +47,22 @@ def test_map_writes_the_original_layout(mapped):
     plan = json.loads((out / "floorplan.json").read_text())
     assert plan["px_per_m"] == 10.0 and plan["frame"] == "site"
     assert not (out / "work").exists()
+
+
+@pytest.mark.slow
+def test_map_truth_option_pairs_frames_by_device_clock(mapped):
+    """--truth scores the map against the simulated truth row for row (the simulated iPad clock is
+    off true UTC, so pairing the map's timestamps with truth/trajectory.jsonl's would add a lag)."""
+    day, out = mapped
+    summary = json.loads((out.parent / f"{out.name}_summary.json").read_text())
+    t_true, truth = truth_positions(day)
+    z = np.load(out / "poses.npz")
+    e = summary["truth"]
+    assert e["paired_by"] == "device clock" and e["frames"] == len(truth)
+    assert e["raw_ate_m"] == pytest.approx(ate(z["reported"][:, :3, 3], truth))
+    assert e["corrected_ate_m"] == pytest.approx(ate(z["camera_to_world"][:, :3, 3], truth))
+    assert e["ratio"] < 0.75
+    assert not np.array_equal(z["times_ns"], t_true)  # the two clocks differ: rows, not times, pair them
 
 
 @pytest.mark.slow

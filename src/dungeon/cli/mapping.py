@@ -40,6 +40,9 @@ def register(app: typer.Typer) -> None:
             "loops.loop_radius_m": "--loop-radius", "fragment.depth_jump_m": "--depth-jump-filter",
             "breaks.detect": "--breaks/--no-breaks", "workers": "--workers", "scheduler": "--scheduler",
             "keep_work": "--keep-work"}),
+        truth: Optional[Path] = typer.Option(
+            None, "--truth", help="A simulated day's truth/ folder: also print the trajectory error (ATE) of the "
+            "reported and the corrected poses against it, frames paired by the device clock."),
         as_json: bool = JsonOpt,
     ) -> None:
         """Map a recording: drift-corrected trajectory.jsonl, cloud.ply, floorplan.png (+ .json), map_run.json."""
@@ -63,6 +66,10 @@ def register(app: typer.Typer) -> None:
                       "floorplan_transform": "floorplan.json", "run": "map_run.json"},
             "timings_s": {k: round(v, 2) for k, v in t.items()},
         }
+        if truth is not None:
+            from dungeon.workflows.demo_truth import map_error
+
+            summary["truth"] = map_error(res.out, truth).as_dict()
         if as_json:
             print_json(summary)
             return
@@ -77,5 +84,9 @@ def register(app: typer.Typer) -> None:
             table.add_row("trajectory", "left as reported (the loops agree with it)")
         for k, v in summary["timings_s"].items():
             table.add_row(timing_label(k), f"{v:.1f}")
+        if truth is not None:
+            e = summary["truth"]
+            table.add_row("ATE vs truth (m)", f"{e['raw_ate_m']:.3f} raw -> {e['corrected_ate_m']:.3f} corrected "
+                          f"({e['ratio']:.2f}x, {e['frames']} frames by {e['paired_by']})")
         table.add_row("written to", str(res.out))
         out.print(table)

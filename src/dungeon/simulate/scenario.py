@@ -4,7 +4,8 @@
 ``WiFiCapture_*.csv``, one MultiScan recording folder and ``truth/``:
 
 * ``trajectory.jsonl``: true camera positions, original layout (epoch ns, location in the
-  recording's own ARKit frame, y up);
+  recording's own ARKit frame, y up), one row per camera record in order; the times are true
+  UTC, not the recording's (iPad) clock: pair a map with it by row or by ``uptime_ns``;
 * ``poses.npz``: ``times_ns`` (true UTC), ``uptime_ns``, ``true_c2w`` and ``reported_c2w``
   (N, 4, 4) in the ARKit frame, ``pos_building`` (N, 3);
 * ``transform.json``: ``arkit_to_building`` 4x4 (row-major) from the recording's ARKit frame to

@@ -8,9 +8,12 @@ pipeline's estimates against it.
 from __future__ import annotations
 
 import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
+from dungeon.errors import InputError, NotFoundError
 from dungeon.simulate.scenario import Scenario
 from dungeon.types import ARKIT_TO_SITE, arkit_to_site
 
@@ -38,6 +41,56 @@ def ate_m(estimate: np.ndarray, truth: np.ndarray) -> float:
     d = np.sign(np.linalg.det(vt.T @ u.T))
     r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
     return float(np.sqrt(((a @ r.T - b) ** 2).sum(axis=1).mean()))
+
+
+@dataclass(frozen=True)
+class MapError:
+    """A map's trajectory against a simulated day's truth: ATE of the reported and the corrected poses."""
+
+    raw_ate_m: float
+    corrected_ate_m: float
+    frames: int  # frames paired
+    paired_by: str  # 'device clock' (uptime_ns in both) | 'row order' (a map written without uptime_ns)
+
+    @property
+    def ratio(self) -> float:
+        """Corrected over raw ATE."""
+        return self.corrected_ate_m / self.raw_ate_m if self.raw_ate_m > 0 else float("nan")
+
+    def as_dict(self) -> dict:
+        """Plain-JSON form (with the ratio)."""
+        return asdict(self) | {"ratio": self.ratio}
+
+
+def map_error(map_dir: str | Path, truth_dir: str | Path) -> MapError:
+    """Score a `dungeon map` folder against the ``truth/`` folder of the simulated day it mapped.
+
+    Rows are paired by the device clock (``uptime_ns`` in both ``poses.npz``), never by the
+    timestamps: the map's are the recording's clock anchored to UTC, ``truth/trajectory.jsonl``'s
+    are true UTC, and the simulated iPad clock is off by up to a few tenths of a second
+    (``clock.json``), which at walking speed adds tenths of a metre to any error paired by time.
+    """
+    mp, tp = Path(map_dir) / "poses.npz", Path(truth_dir) / "poses.npz"
+    for f in (mp, tp):
+        if not f.is_file():
+            raise NotFoundError("expected a poses.npz (a `dungeon map` folder and a simulated day's truth/)", path=f)
+    m, t = np.load(mp), np.load(tp)
+    if "uptime_ns" in m.files:
+        _, i, j = np.intersect1d(np.asarray(m["uptime_ns"], np.int64), np.asarray(t["uptime_ns"], np.int64),
+                                 return_indices=True)
+        how = "device clock"
+    elif len(m["camera_to_world"]) == len(t["true_c2w"]):
+        i = j = np.arange(len(t["true_c2w"]))
+        how = "row order"
+    else:
+        raise InputError(f"{mp} has no uptime_ns and {len(m['camera_to_world'])} rows for the truth's "
+                         f"{len(t['true_c2w'])}: cannot pair its frames", path=mp, field="uptime_ns")
+    if len(i) < 3:
+        raise InputError(f"only {len(i)} frames of {mp} found in the truth: not a map of this day", path=mp,
+                         field="uptime_ns")
+    truth = np.asarray(t["true_c2w"])[j, :3, 3]
+    return MapError(ate_m(np.asarray(m["reported"])[i, :3, 3], truth),
+                    ate_m(np.asarray(m["camera_to_world"])[i, :3, 3], truth), int(len(i)), how)
 
 
 def phone_minus_true_s(scenario: Scenario, day: int) -> float:
