@@ -2,7 +2,8 @@
 
 ``fit`` runs :func:`dungeon.localize.tuning.tune` on the database (grouped internal validation, no
 test data), fits one :class:`~dungeon.localize.knn.KNNLocalizer` per chosen member and averages
-their positions; floor and building come from the first member's vote and a softmax classifier,
+their positions with the shares the validation learnt (:func:`~dungeon.localize.tuning.member_shares`);
+floor and building come from the first member's vote and a softmax classifier,
 blended as the validation chose (:mod:`dungeon.localize.floors`), among the buildings the scan fits;
 a member whose neighbours lie in several buildings averages only those in the decided building.
 The uncertainty radius is calibrated on the validation's own held-out errors, per answer from its
@@ -166,8 +167,7 @@ class TunedLocalizer:
                     p["positions"][hit] = pos
                     moved = True
             if moved:
-                a["positions"] = parts[0]["positions"] if len(parts) == 1 else np.mean(
-                    [p["positions"] for p in parts], axis=0)
+                a["positions"] = self._weighted([p["positions"] for p in parts])
                 a["positions"] = np.where(a["far"][:, None], np.nan, a["positions"])
         if self.radius_model_ is not None:
             a["uncertainty_m"] = self._radius(a["positions"], a["neighbours"], [p["positions"] for p in parts])
@@ -192,7 +192,7 @@ class TunedLocalizer:
     def _merge(self, parts: list[dict]) -> dict[str, np.ndarray]:
         a = dict(parts[0])
         if len(parts) > 1:
-            a["positions"] = np.mean([p["positions"] for p in parts], axis=0)
+            a["positions"] = self._weighted([p["positions"] for p in parts])
             fm = parts[self.floor_member_]
             a["floors"], a["buildings"] = fm["floors"], fm["buildings"]
         far = self._far(a["neighbours"])
@@ -202,6 +202,15 @@ class TunedLocalizer:
             a["uncertainty_m"] = np.where(far, np.nan, a["uncertainty_m"])
         a["far"] = far
         return a
+
+    def _weighted(self, positions: list[np.ndarray]) -> np.ndarray:
+        """The members' positions (n, 3) each, weighted by their learnt shares."""
+        if len(positions) == 1:
+            return positions[0]
+        out = self.tuning_.member_shares[0] * positions[0]
+        for w, p in zip(self.tuning_.member_shares[1:], positions[1:]):
+            out = out + w * p
+        return out
 
     def _far(self, nb: Neighbours) -> np.ndarray:
         thr = None if self.tuning_ is None or not self.unknown_far else self.tuning_.unknown_distance
@@ -259,11 +268,7 @@ class TunedLocalizer:
                 hit, moved = in_building(m, mnb, b)
                 if len(hit):
                     found[j] = (m, mnb, moved[0])
-        pos = found[0][2]
-        if len(found) > 1:
-            for _, _, p in found[1:]:
-                pos = pos + p
-            pos = pos / len(found)  # = np.mean over the members (same sums)
+        pos = found[0][2] if len(found) == 1 else self._weighted([p[None, :] for _, _, p in found])[0]
         unc = est.uncertainty_m
         if self.radius_model_ is not None:
             unc = float(self._radius(pos[None, :], nb, [p[None, :] for _, _, p in found])[0])

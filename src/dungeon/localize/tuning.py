@@ -23,7 +23,17 @@ candidate won 21 of 22 at 0.77; with the 1/d^2 and 1/d^4 weights added: 22 of 22
 collection and not kept: k up to 30 (no gain), greedy forward ensemble selection (overfits the
 small sites), readings below -95/-90/-85 dBm treated as unheard (worse on UJI), APs heard by fewer
 than 3 fingerprints dropped (no gain). The floor vote uses, per member, the k with the best internal
-floor hit rate; the floor itself is decided by a vote and a softmax classifier together
+floor hit rate; the members' shares in the position are learnt on the same queries (the first
+member's weight 1/2 ... 1: :func:`member_shares`). Development panel of the 2026-12-25 changes (14
+pairs: UJIIndoorLoc training -> validation and its users held out per building, UJI long-term months
+01/03/06/09/12/15 trn -> tst, MS site1 F1/F2 by walk and with every 4th training walk only): the shares
+moved the geometric-mean error ratio to 1-NN from 0.716 to 0.712 (MS F1 sparse 10.37 -> 10.03 m).
+Tried there and not kept: per-AP weights by how much of an AP's variance its place explains
+(worse on every pair), virtual fingerprints between consecutive scans of a walk or on a grid
+between walks by a shared-kernel Gaussian-process map (no gain / worse, also on the sparse floors),
+per-place mean fingerprints added (no gain), averaging only the decided floor's neighbours (worse),
+three members (better on UJIIndoorLoc validation, much worse on building 0's held-out users).
+The floor itself is decided by a vote and a softmax classifier together
 (:mod:`dungeon.localize.floors`): the classifier's share (0, 1/4, ..., 1) and the vote's k are chosen
 on the validation queries of 4 of 10 folds of the groups, the classifier scored out of fold
 (:func:`dungeon.localize.floors.out_of_fold`). Measured as results (not chosen on them): on
@@ -57,6 +67,8 @@ MIN_QUERIES = 300
 PAIR_BUDGET = 30e6  # (query AP, database row) pairs per representation: bounds the tuning time
 WINDOW_S = 10.0
 SEED = 20261216
+#: the first member's weight in the position, tried on the validation (:func:`member_shares`)
+SHARES = (0.5, 0.625, 0.75, 0.875, 1.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,6 +127,7 @@ class TuneResult:
     rows: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0), np.int64))
     distances: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
     member_estimates: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0, 3)))  # (m, n, 3)
+    member_shares: list[float] = field(default_factory=lambda: [1.0])  # the members' weights in the position
 
     def summary(self) -> dict:
         """JSON-ready description (no per-query arrays)."""
@@ -124,6 +137,7 @@ class TuneResult:
                 "internal_floor_hit_rate": round(self.cv_floor_hit_rate, 4),
                 "internal_1nn_mean_m": round(self.baseline_cv_mean_m, 3),
                 "member_internal_mean_m": [round(x, 3) for x in self.member_cv_mean_m],
+                "member_shares": [round(x, 4) for x in self.member_shares],
                 "floor_classifier": self.floor_classifier,
                 "internal_floor_hit_rate_vote": _r4(self.vote_floor_hit_rate),
                 "floor_classifier_share": self.floor_blend, "floor_vote_k": self.floor_vote_k,
@@ -131,6 +145,23 @@ class TuneResult:
                                                              (round(x, 4) for x in self.floor_blend_rates))),
                 "candidates": self.candidates, "cpu_s": round(self.cpu_s, 2),
                 "unknown_distance": self.unknown_distance}
+
+
+def member_shares(estimates: Sequence[np.ndarray], truth: np.ndarray) -> list[float]:
+    """The members' weights in the position, learnt on the validation queries: the first (best)
+    member's share from SHARES with the least internal mean error (ties: the most even), the
+    rest shared equally by the others (a share of 1 drops them)."""
+    m = len(estimates)
+    if m == 1:
+        return [1.0]
+    best, out = math.inf, [1.0 / m] * m
+    for a in sorted(s for s in SHARES if s >= 1.0 / m):
+        w = [a] + [(1.0 - a) / (m - 1)] * (m - 1)
+        est = np.tensordot(np.array(w), np.array(estimates), 1)
+        e = _mean_error(np.linalg.norm(est[:, :2] - truth[:, :2], axis=1))
+        if e < best - 1e-9:
+            best, out = e, w
+    return out
 
 
 def _floor_blend(table: FingerprintTable, fill: float, groups: np.ndarray, qrows: np.ndarray, first: Candidate,
@@ -277,7 +308,11 @@ def tune(table: FingerprintTable, transforms: Sequence[str] = TRANSFORMS, metric
         kv = int(np.argmax(hits)) + 1  # first (smallest) k with the best hit rate
         best_hit = max(best_hit, float(hits[kv - 1]))
         final.append(Candidate(c.transform, c.metric, c.k, c.weights, c.restrict, kv if multi else None))
-    est = np.mean([c[2] for c in chosen], axis=0)
+    shares = member_shares([c[2] for c in chosen], truth)
+    chosen = [c for c, w in zip(chosen, shares) if w > 0]
+    final = [c for c, w in zip(final, shares) if w > 0]
+    shares = [w for w in shares if w > 0]
+    est = np.tensordot(np.array(shares), np.array([c[2] for c in chosen]), 1)
     err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
     base = next(s[0] for s in scored if s[1] == Candidate("dbm", "sqeuclidean", 1, "uniform")) \
         if ("dbm", "sqeuclidean") in found else math.nan
@@ -303,4 +338,4 @@ def tune(table: FingerprintTable, transforms: Sequence[str] = TRANSFORMS, metric
         floor_classifier=classifier, vote_floor_hit_rate=best_hit if multi else math.nan,
         member_cv_mean_m=[float(c[0]) for c in chosen], candidates=len(scored),
         cpu_s=time.process_time() - t0, unknown_distance=unknown, estimates=est, truth=truth,
-        rows=r0, distances=d0, member_estimates=np.stack([c[2] for c in chosen]))
+        rows=r0, distances=d0, member_estimates=np.stack([c[2] for c in chosen]), member_shares=shares)
