@@ -144,6 +144,7 @@ def evaluate(
         console.print(f"self-tuned ({t.get('scheme')} validation, {t.get('n_queries')} queries): "
                       f"{' + '.join(t.get('chosen', []))}; internal mean {t.get('internal_mean_m')} m "
                       f"(plain 1-NN {t.get('internal_1nn_mean_m')} m)")
+        console.print(_learnt_line(t))
     if report is not None:
         console.print(f"report written to {report}")
 
@@ -175,6 +176,20 @@ def _phone_refresh(walks: Path, as_json: bool) -> None:
     p = s["placement"]
     out.print(f"placement of {p['scans']} phone scans: smoothed {_f(p['mean_2d'])} m, per scan "
               f"{_f(p['per_scan_mean_2d'])} m; 68 % radius covers {_f(p['coverage'])}; {p['joined']} joined")
+
+
+def _learnt_line(t: dict) -> str:
+    """What the self-tuned default learnt from the site (its "tuning" report), one line."""
+    parts = [f"member shares {t.get('member_shares')}"]
+    if t.get("floor_classifier") == "vote+softmax":
+        parts.append(f"floors: classifier share {t.get('floor_classifier_share')} beside the vote of "
+                     f"{t.get('floor_vote_k')} neighbours (internal floor hit {t.get('internal_floor_hit_rate')})")
+    u = t.get("uncertainty")
+    if u:
+        parts.append(f"68 % radius: coefficients {u.get('coefficients')} on log spread, nearest signal distance, "
+                     f"member disagreement ({u.get('n_calibration')} held-out answers, in-sample coverage "
+                     f"{u.get('in_sample_coverage')})")
+    return "learnt: " + "; ".join(parts)
 
 
 def _print_table(rows: list[dict], title: str) -> None:

@@ -26,7 +26,7 @@ from dungeon.localize.features import SignalTransform, encode_table, shifted_lis
 from dungeon.localize.floors import FloorModel
 from dungeon.localize.knn import KNNLocalizer, Neighbours
 from dungeon.localize.tuning import K_MAX, TuneResult, tune
-from dungeon.localize.uncertainty import RadiusModel, UncertaintyModel, answer_features, spread_score
+from dungeon.localize.uncertainty import SPREAD_NEIGHBOURS, RadiusModel, UncertaintyModel, answer_features, spread_score
 from dungeon.types import FingerprintTable
 
 FAR_REASON = "the scan is far (in signal space) from every fingerprint of the site"
@@ -271,7 +271,8 @@ class TunedLocalizer:
         pos = found[0][2] if len(found) == 1 else self._weighted([p[None, :] for _, _, p in found])[0]
         unc = est.uncertainty_m
         if self.radius_model_ is not None:
-            unc = float(self._radius(pos[None, :], nb, [p[None, :] for _, _, p in found])[0])
+            unc = self.radius_model_.radius_one(first.positions_[nb.rows[0, :SPREAD_NEIGHBOURS]].tolist(), pos.tolist(),
+                                                float(nb.distances[0, 0]), [p.tolist() for _, _, p in found])
         return Estimate(True, pos, floor, building, unc, est.neighbours, est.aps_used)
 
 

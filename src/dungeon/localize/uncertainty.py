@@ -192,6 +192,24 @@ class RadiusModel:
             out[ok] = np.clip(r, 0.5, self.max_radius)
         return out
 
+    def radius_one(self, points: list, estimate: list[float], nearest: float, members: list[list[float]]) -> float:
+        """:meth:`radius` of one answer in plain Python (the single-query path): ``points`` the [x, y, ...]
+        positions of its signal-nearest neighbours (nearest first), ``members`` the members' [x, y, ...]."""
+        ex, ey = estimate[0], estimate[1]
+        if not (math.isfinite(ex) and math.isfinite(ey) and math.isfinite(nearest)):
+            return math.nan
+        d = sorted(math.hypot(p[0] - ex, p[1] - ey) for p in points[:SPREAD_NEIGHBOURS])
+        m = len(d) // 2
+        spread = d[m] if len(d) % 2 else (d[m - 1] + d[m]) / 2
+        mx = sum(p[0] for p in members) / len(members)
+        my = sum(p[1] for p in members) / len(members)
+        dis = max(math.hypot(p[0] - mx, p[1] - my) for p in members)
+        z = (math.log1p(max(spread, 0.0)), (nearest - self.centre) / self.scale, math.log1p(max(dis, 0.0)))
+        b = self.beta.tolist()
+        lo, hi = self.lo.tolist(), self.hi.tolist()
+        v = b[0] + sum(bj * min(max(zj, l), h) for bj, zj, l, h in zip(b[1:], z, lo, hi))
+        return min(max(math.expm1(v), 0.5), self.max_radius)
+
     def describe(self) -> dict:
         """JSON-ready coefficients and the calibration's size and in-sample coverage."""
         return {"coverage": self.coverage, "features": list(RADIUS_FEATURES),
