@@ -43,7 +43,7 @@ def register(app: typer.Typer) -> None:
         scenario: dict = Settings(ScenarioParams, {
             "seed": "--seed", "days": "--days", "minutes": "--minutes", "test_minutes": "--test-minutes",
             "later_walks": "--later-walks", "phone_days": "--phone-days", "phone_format": "--phone-format",
-            "phone_log": "--phone-log/--no-phone-log"}),
+            "phone_log": "--phone-log/--no-phone-log", "lidar_app": "--lidar-app"}),
         building: dict = Settings(BuildingParams, {"width": "--width", "depth": "--depth", "floors": "--floors"}),
         corridors_x: Optional[int] = typer.Option(
             None, "--corridors-x", help="Corridors running along x (default: 2, fewer if the footprint is small)."),
@@ -60,7 +60,7 @@ def register(app: typer.Typer) -> None:
         realism: bool = typer.Option(False, "--realism", help="Print simulated vs real statistics instead (no files)."),
         json_out: bool = JsonOpt,
     ) -> None:
-        """Write a synthetic multi-day scenario: WiFi CSV + MultiScan folder + truth/ per day."""
+        """Write a synthetic multi-day scenario: WiFi CSV + LiDAR recording (MultiScan, 3D Scanner App or Stray Scanner) + truth/ per day."""
         seed = scenario["seed"]
         if realism:
             _realism(seed, json_out)
@@ -91,7 +91,7 @@ def register(app: typer.Typer) -> None:
             print_json({"out": str(out_dir), "seed": seed, "seconds": secs, "days": rows})
             return
         t = Table(title=f"simulated scenario in {out_dir} (seed {seed}, {secs:.0f} s)")
-        for c in ("day", "frames", "scans", "WiFi CSV", "MultiScan recording"):
+        for c in ("day", "frames", "scans", "WiFi CSV", f"{scenario['lidar_app']} recording"):
             t.add_column(c, justify="right" if c in ("day", "frames", "scans") else "left")
         for r in rows:
             if "phone_log" in r:

@@ -173,9 +173,13 @@ def simulate_day(
     progress: Callable[[int], None] | None = None,
     allowed: frozenset[tuple[int, int]] | None = None,
     phone_log: bool = False,
+    lidar_app: str = "multiscan",
 ) -> DayOutput:
-    """Simulate and write one day's walk (WiFi CSV, MultiScan folder, truth/; with ``phone_log`` also
-    the phone's WiFi + IMU as a GetSensorData ``logfile_*.txt``)."""
+    """Simulate and write one day's walk (WiFi CSV, the LiDAR app's recording folder, truth/; with
+    ``phone_log`` also the phone's WiFi + IMU as a GetSensorData ``logfile_*.txt``).
+
+    ``lidar_app``: the recording's format (:data:`dungeon.simulate.lidar_apps.LIDAR_APPS`); the
+    walk, clocks and WiFi are the same whichever app is written."""
     rng = np.random.default_rng([seed, day, 1])
     folder = out / f"day{day:02d}"
     if folder.exists():
@@ -202,16 +206,21 @@ def simulate_day(
             write_ms_imu(imu_path(csv_path), imu, clock_offset_s=phone_off)
         if phone_log:  # the same phone's WiFi + IMU as a GetSensorData log (a survey with two store apps)
             write_walk_log(folder, day, w, imu, seed, north, np.ones(len(st), dtype=bool), tz=tz)
-    rid = recording_id(start_epoch + ipad_off, tz, rng)
-    import uuid
+    arkit = {"rates": walk_params.arkit.rates(), "counts": _event_counts(walk.events),
+             "events": "truth/arkit_events.json (beside the recording, not part of the app's format)"}
+    depth_rng = np.random.default_rng([seed, day, 4])
+    if lidar_app == "multiscan":
+        rid = recording_id(start_epoch + ipad_off, tz, rng)
+        import uuid
 
-    device_id = str(uuid.UUID(bytes=np.random.default_rng([seed, 99]).bytes(16), version=4)).upper()
-    rec = write_multiscan(
-        folder, rid, uptime_ns, unix_s, walk.reported_c2w, walk.pos_b, walk.rot_b, building,
-        np.random.default_rng([seed, day, 4]), walk_params.fps, device_id, progress=progress,
-        arkit={"rates": walk_params.arkit.rates(), "counts": _event_counts(walk.events),
-               "events": "truth/arkit_events.json (beside the recording, not part of the app's format)"},
-    )
+        device_id = str(uuid.UUID(bytes=np.random.default_rng([seed, 99]).bytes(16), version=4)).upper()
+        rec = write_multiscan(
+            folder, rid, uptime_ns, unix_s, walk.reported_c2w, walk.pos_b, walk.rot_b, building,
+            depth_rng, walk_params.fps, device_id, progress=progress, arkit=arkit)
+    else:
+        rec = _write_lidar_app(lidar_app, folder, seed, day, uptime_ns, walk, building, depth_rng, walk_params.fps,
+                               progress, arkit)
+        rid = rec.name
     # --- truth ---
     times_ns = np.round(T * 1e9).astype(np.int64)
     with open(truth / "trajectory.jsonl", "w") as fh:
@@ -238,6 +247,7 @@ def simulate_day(
         "ipad_boot_epoch_s": ipad_boot,
         "phone_boot_epoch_s": phone_boot,
         "recording_start_true_epoch_s": float(T[0]),
+        **({} if lidar_app == "multiscan" else {"lidar_app": lidar_app}),
         "timezone": tz,
         "note": "uptime_ns = (true - ipad_boot) * 1e9; timestamp_unix = floor(true + ipad offset); "
         "write_time = local(true + phone offset); csv time = (last seen true + phone offset - phone_boot) us",
@@ -262,6 +272,22 @@ def simulate_phone_walk(out: Path, day: int, building: Building, radio0: RadioMa
     w = wifi_walk(building, radio0, seed, day, minutes, walk_params, start_epoch, 0.0,
                   np.random.default_rng([seed, day, 21]), allowed)
     return write_phone_day(out, day, building, w, seed, fmt=fmt, tz=tz)
+
+
+def _write_lidar_app(app: str, folder: Path, seed: int, day: int, uptime_ns: np.ndarray, walk: Walk, building: Building,
+                     depth_rng: np.random.Generator, fps: float, progress: Callable[[int], None] | None,
+                     arkit: dict) -> Path:
+    """An App Store LiDAR app's export of the walk (no wall clock): 3D Scanner App or Stray Scanner."""
+    from dungeon.simulate.lidar_apps import LIDAR_APPS, write_3dscannerapp, write_strayscanner
+
+    if app == "3dscannerapp":
+        return write_3dscannerapp(folder, f"scan_day{day:02d}", uptime_ns, walk.reported_c2w, walk.pos_b, walk.rot_b,
+                                  building, depth_rng, fps, progress=progress, arkit=arkit)
+    if app == "strayscanner":  # the app names a dataset by 5 random bytes in hex
+        name = np.random.default_rng([seed, day, 9]).bytes(5).hex()
+        return write_strayscanner(folder, name, uptime_ns, walk.reported_c2w, walk.pos_b, walk.rot_b, building,
+                                  depth_rng, fps, progress=progress, imu_rng=np.random.default_rng([seed, day, 10]))
+    raise ConfigError(f"unknown LiDAR app {app!r}: expected one of {', '.join(LIDAR_APPS)}", field="lidar_app")
 
 
 def _event_counts(events: list[dict]) -> dict:
@@ -310,6 +336,9 @@ class ScenarioParams(Config):
                                 help="the phone-only walks' log format")
     phone_log: bool = setting(False, help="also write each LiDAR day's phone WiFi + IMU as a GetSensorData log "
                               "beside the CSV (the WiFi side of a survey with two store apps)")
+    lidar_app: str = setting("multiscan", choices=("multiscan", "3dscannerapp", "strayscanner"),
+                             help="the LiDAR app whose export format the recordings are written in (MultiScan "
+                             "folders; 3D Scanner App and Stray Scanner exports carry no wall-clock date)")
 
     def validate(self) -> None:
         """Bounds, whole non-negative days, a known time zone and a parseable start."""
@@ -351,6 +380,7 @@ def simulate_scenario(
     phone_format: str = "getsensordata",
     phone_minutes: float | None = None,
     phone_log: bool = False,
+    lidar_app: str = "multiscan",
 ) -> Scenario:
     """Write the day-0 survey and later test walks under ``out/dayNN/`` and phone-only walks under
     ``out/phoneNN/`` (``phone_minutes`` long, default ``test_minutes``); deterministic for seed."""
@@ -362,7 +392,7 @@ def simulate_scenario(
     sp = ScenarioParams(seed=seed, days=tuple(days), minutes=minutes, test_minutes=test_minutes, tz=tz,
                         start=start, full_width=full_width, later_walks=later_walks,
                         phone_days=tuple(sorted({int(d) for d in phone_days})), phone_format=phone_format,
-                        phone_log=phone_log)
+                        phone_log=phone_log, lidar_app=lidar_app)
     bp = building if isinstance(building, BuildingParams) else BuildingParams.from_overrides({"seed": seed, **(building or {})})
     rp = radio if isinstance(radio, RadioParams) else RadioParams.from_overrides(radio)
     wp = walk if isinstance(walk, WalkParams) else WalkParams.from_overrides(walk)
@@ -384,7 +414,7 @@ def simulate_scenario(
         if d > 0 and sp.later_walks == "surveyed" and sc.days and sc.days[0].day == 0:
             allowed = surveyed_edges(b, sc.days[0].path_xy) or None
         sc.days.append(simulate_day(out, d, b, rm, seed, mins, wp, start_d, tz=tz, full_width=full_width, progress=cb,
-                                    allowed=allowed, phone_log=sp.phone_log))
+                                    allowed=allowed, phone_log=sp.phone_log, lidar_app=sp.lidar_app))
     for d in sp.phone_days:  # phone-only walks: the same corridors as the later LiDAR walks
         allowed = None
         if sp.later_walks == "surveyed" and sc.days and sc.days[0].day == 0:
@@ -396,7 +426,7 @@ def simulate_scenario(
                                                  fmt=sp.phone_format, tz=tz, allowed=allowed))
     _write_json(out / "scenario.json", {
         "seed": seed, "days": days, "minutes": minutes, "test_minutes": tm, "timezone": tz, "start": start,
-        "later_walks": sp.later_walks,
+        "later_walks": sp.later_walks, **({} if sp.lidar_app == "multiscan" else {"lidar_app": sp.lidar_app}),
         "folders": [str(x.folder.name) for x in sc.days],
         "phone_days": list(sp.phone_days), "phone_format": sp.phone_format,
         "phone_folders": [str(x.folder.name) for x in sc.phone_days],
