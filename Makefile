@@ -1,10 +1,12 @@
 # The two commands of the README. Each sets the machine up on first use.
 VENV := .venv
 STAMP := $(VENV)/.installed
+# `make demo LIDAR_APP=3dscannerapp` (or strayscanner) records the simulated walks in that app's format
+LIDAR_APP ?= multiscan
 
 .PHONY: demo test setup bench
 demo: $(STAMP)
-	$(VENV)/bin/dungeon demo
+	$(VENV)/bin/dungeon demo --lidar-app $(LIDAR_APP)
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q

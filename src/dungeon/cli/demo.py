@@ -32,7 +32,8 @@ def register(app: typer.Typer) -> None:
             "later_walks": "--later-walks",
             "lidar": "--lidar/--no-lidar", "cloud": "--cloud", "min_fitness": "--min-fitness",
             "map_voxel_m": "--map-voxel", "phone_refresh": "--phone-refresh/--no-phone-refresh",
-            "phone_day": "--phone-day", "phone_minutes": "--phone-minutes", "phone_format": "--phone-format"}),
+            "phone_day": "--phone-day", "phone_minutes": "--phone-minutes", "phone_format": "--phone-format",
+            "lidar_app": "--lidar-app"}),
         mapping: dict = Settings(MapConfig, {
             "fragment.window_s": "--window", "fragment.step_s": "--step", "workers": "--workers"}),
         json_out: bool = JsonOpt,

@@ -1,4 +1,4 @@
-"""CLI commands: ingest (WiFi capture + MultiScan folder), import (tables), info, export."""
+"""CLI commands: ingest (WiFi capture + LiDAR recording of any app), import (tables), info, export."""
 
 from __future__ import annotations
 
@@ -31,12 +31,20 @@ def register(app: typer.Typer) -> None:
     @app.command("ingest")
     @with_settings
     def ingest(
-        wifi: Optional[Path] = typer.Option(None, "--wifi", help="WiFiSignalCapturer CSV (WiFiCapture_*.csv)."),
-        multiscan: Optional[Path] = typer.Option(None, "--multiscan", help="MultiScan recording folder."),
+        wifi: Optional[Path] = typer.Option(
+            None, "--wifi", help="The phone's WiFi: a WiFiSignalCapturer CSV (WiFiCapture_*.csv) or a GetSensorData log."),
+        lidar: Optional[Path] = typer.Option(
+            None, "--lidar", help="LiDAR recording folder: MultiScan, 3D Scanner App ('All Data' export) or Stray "
+            "Scanner; the app is detected from the files."),
+        multiscan: Optional[Path] = typer.Option(None, "--multiscan", help="MultiScan recording folder (= --lidar)."),
+        lidar_start: Optional[str] = typer.Option(
+            None, "--lidar-start", help="When the LiDAR recording started, e.g. 2023-12-06T22:25:14-05:00 (ISO 8601; "
+            "without an offset: local time in --tz; or epoch seconds). Required for apps that record no date "
+            "(Stray Scanner, 3D Scanner App without a location fix); refined by the clock estimate."),
         tz: Optional[str] = typer.Option(None, "--tz", help=f"The phone's time zone (IANA name, e.g. {DEFAULT_TZ})."),
         walk: Optional[List[Path]] = typer.Option(
             None, "--walk", help="A phone-only walk (MS trace or GetSensorData log; repeat for more): placed on the "
-                                 "site by the smoother and stored as a phone survey, instead of --wifi/--multiscan."),
+                                 "site by the smoother and stored as a phone survey, instead of --wifi/--lidar."),
         walk_format: Optional[str] = typer.Option(None, "--walk-format",
                                                   help="Format of the --walk files: ms-trace or getsensordata (default: guessed)."),
         site: str = SiteOpt,
@@ -44,7 +52,7 @@ def register(app: typer.Typer) -> None:
         pairing: dict = Settings(SurveyOptions, {
             "clock_offset_s": "--clock-offset", "window_s": "--window", "max_gap_s": "--max-gap"}),
         ssid: Optional[List[str]] = setting_option(SurveyOptions, "ssids", "--ssid"),  # repeated: a list
-        search: dict = Settings(SurveyOptions, {"offset_search_s": "--offset-search"}),
+        search: dict = Settings(SurveyOptions, {"offset_search_s": "--offset-search", "start_search_s": "--start-search"}),
         check_depth: bool = typer.Option(True, "--check-depth/--no-check-depth", help="Decode the depth streams once to check them."),
         name: Optional[str] = typer.Option(None, "--name", help="Survey name (default: the recording id)."),
         allow_duplicate: bool = typer.Option(False, "--allow-duplicate", help="Store even if these files were imported before."),
@@ -54,28 +62,33 @@ def register(app: typer.Typer) -> None:
             None, "--trajectory", help="A corrected trajectory.jsonl of this recording (epoch ns, ARKit-frame location)."),
         json_out: bool = JsonOpt,
     ) -> None:
-        """A WiFi capture + a MultiScan recording -> a survey of fingerprints in a site (or --walk: phone-only walks)."""
+        """A WiFi capture + a LiDAR recording (MultiScan, 3D Scanner App, Stray Scanner) -> a survey of fingerprints in a site (or --walk: phone-only walks)."""
+        from dungeon.survey.clock import parse_start
         from dungeon.workflows.surveys import ingest_survey
 
         if walk:
             from dungeon.cli.walks import ingest_walks_command
 
-            if wifi is not None or multiscan is not None:
-                raise ConfigError("--walk is a phone-only survey: leave out --wifi and --multiscan", field="walk")
+            if wifi is not None or multiscan is not None or lidar is not None:
+                raise ConfigError("--walk is a phone-only survey: leave out --wifi and --lidar", field="walk")
             ingest_walks_command(walk, walk_format, data_dir, site, name, allow_duplicate, json_out)
             return
-        for value, flag in ((wifi, "--wifi"), (multiscan, "--multiscan"), (tz, "--tz")):
+        for value, flag in ((wifi, "--wifi"), (lidar or multiscan, "--lidar"), (tz, "--tz")):
             if value is None:
                 raise ConfigError(f"{flag} is needed (or --walk FILE for a phone-only survey)", field=flag.lstrip("-"))
 
         if map_dir is not None and trajectory is not None:
             raise ConfigError("give --map or --trajectory, not both", field="trajectory")
+        if lidar is not None and multiscan is not None:
+            raise ConfigError("give the LiDAR recording folder with --lidar (or --multiscan), once", field="lidar")
+        start = None if lidar_start is None else parse_start(lidar_start, tz)
         t0 = time.perf_counter()
         opts = config_from_options(SurveyOptions, **pairing, **search, ssids=ssid or None)
         with progress_bars() as p:
-            res = ingest_survey(wifi, multiscan, data_dir, site, tz=tz, options=opts, check_depth=check_depth,
+            res = ingest_survey(wifi, lidar or multiscan, data_dir, site, tz=tz, options=opts, check_depth=check_depth,
                                 progress=ProgressCallback(p), trajectory=map_dir if map_dir is not None else trajectory,
-                                name=name, allow_duplicate=allow_duplicate)
+                                name=name, allow_duplicate=allow_duplicate, lidar_start=start,
+                                lidar_format="multiscan" if multiscan is not None else None)
         d = res.as_dict() | {"seconds": time.perf_counter() - t0}
         if json_out:
             print_json(d)
@@ -98,8 +111,12 @@ def register(app: typer.Typer) -> None:
                       f"{tr['shift_m_max']:.2f} m max from the reported poses)", highlight=False)
         for w in res.warnings:
             console.print(f"[yellow]warning:[/] {w}", highlight=False)
-        out.print(f"clock offset {ck.offset_s:+.2f} s ({ck.method}, +-{fmt_value(ck.uncertainty_s)} s)"
-                  f"{' ' + ck.note if ck.note else ''}")
+        placed = {"given_start": "--lidar-start", "gps_time": "its location fixes' gpsTime",
+                  "timestamp_unix_ticks": "its timestamp_unix", "recording_id": "its recording id"}
+        how = res.lidar_clock.get("method", "")
+        out.print(f"{res.lidar_app} recording placed in time by {placed.get(how, how)}; "
+                  f"clock offset {ck.offset_s:+.2f} s ({ck.method}, +-{fmt_value(ck.uncertainty_s)} s)"
+                  f"{' ' + ck.note if ck.note else ''}", highlight=False)
         out.print(f"{res.fingerprints} fingerprints, {res.access_points} access points; "
                   f"{st.outside_trajectory} windows outside the camera range, {st.refused_gap} across gaps")
         if res.version is None:

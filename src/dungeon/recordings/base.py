@@ -20,6 +20,7 @@ FORMATS: dict[str, str] = {
     "wifi-csv": "dungeon.recordings.wifi_csv:WifiCsvReader",
     "multiscan": "dungeon.recordings.multiscan:MultiScanReader",
     "3dscannerapp": "dungeon.recordings.scanner3d:Scanner3dReader",
+    "strayscanner": "dungeon.recordings.strayscanner:StrayScannerReader",
     "trajectory-jsonl": "dungeon.recordings.dungeon_files:TrajectoryJsonlReader",
     "dungeon-csv": "dungeon.recordings.dungeon_files:DungeonCsvReader",
     "getsensordata": "dungeon.recordings.getsensordata:GetSensorDataReader",  # before ms-trace: both read .txt

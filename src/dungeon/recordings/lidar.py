@@ -97,6 +97,21 @@ def read_png(path: Path, shape: tuple[int, int], dtype: type, what: str) -> np.n
     return arr.astype(dtype, copy=False)
 
 
+def check_png_frames(depth: list[Path], confidence: list[Path], *, like: str) -> tuple[int, int]:
+    """(H, W) of the first depth PNG; InputError naming any PNG of another size, or not 16-bit (depth)
+    / 8-bit (confidence) greyscale, by reading only their headers. ``like``: the first's name in messages."""
+    h0, w0, _, _ = png_header(depth[0])
+    for paths, bits, what in ((depth, 16, "millimetres"), (confidence, 8, "confidence 0/1/2")):
+        for path in paths:
+            h, w, b, colour = png_header(path)
+            if (h, w) != (h0, w0):
+                raise InputError(f"image is {w}x{h}: expected {w0}x{h0} like {like}", path=path)
+            if b != bits or colour != 0:
+                raise InputError(f"PNG is {b}-bit colour type {colour}: expected {bits}-bit greyscale ({what})",
+                                 path=path)
+    return int(h0), int(w0)
+
+
 def scale_intrinsics(k: np.ndarray, depth_shape: tuple[int, int], color_shape: tuple[int, int]) -> np.ndarray:
     """Colour-image intrinsics (..., 3, 3) scaled to the depth map: rows 0 and 1 by W_d/W_c and H_d/H_c."""
     out = np.array(k, dtype=np.float64, copy=True)
@@ -186,6 +201,53 @@ class LidarRecording:
     def count_frames(self, progress: Any = None) -> dict:
         """Check every depth (and confidence) frame is there and whole: {"depth": n, "confidence": n}."""
         raise NotImplementedError
+
+
+@dataclass
+class PngFramesRecording(LidarRecording):
+    """A LiDAR recording with one depth PNG (uint16 mm) and one confidence PNG (uint8) a frame.
+
+    3D Scanner App and Stray Scanner export this way; subclasses name the files
+    (:meth:`depth_path`, :meth:`confidence_path`) and say what an export without depth lacks.
+    """
+
+    frame_names: list[str] = field(default_factory=list)  # the number in each frame's file names, in order
+    depth_files: bool = True
+    confidence_files: bool = True
+    color_shape: tuple[int, int] = (1440, 1920)  # (H, W) of the colour image the intrinsics are for
+
+    #: the error when there are no depth files
+    NO_DEPTH = "the recording has no depth maps"
+
+    @property
+    def has_depth(self) -> bool:
+        """Whether the recording holds a depth PNG a frame."""
+        return self.depth_files
+
+    def depth_path(self, k: int) -> Path:
+        """The depth PNG of frame ``k``."""
+        raise NotImplementedError
+
+    def confidence_path(self, k: int) -> Path:
+        """The confidence PNG of frame ``k``."""
+        raise NotImplementedError
+
+    def iter_frames(self, stride: int = 1) -> Iterator[tuple[int, np.ndarray, np.ndarray | None]]:
+        """(index, depth float32 metres (0 = no reading), confidence uint8 or None), read lazily."""
+        if not self.depth_files:
+            raise InputError(self.NO_DEPTH, path=self.folder)
+        for k in range(0, len(self), max(1, int(stride))):
+            d = read_png(self.depth_path(k), self.depth_shape, np.uint16, "depth").astype(np.float32) * 1e-3
+            c = read_png(self.confidence_path(k), self.depth_shape, np.uint8, "confidence") if self.confidence_files else None
+            yield k, d, c
+
+    def count_frames(self, progress: Any = None) -> dict:
+        """Decode every depth and confidence image once (sizes checked); counts by kind."""
+        n = 0
+        for n, _ in enumerate(self.iter_frames(), 1):
+            if progress is not None:
+                progress("depth", n)
+        return {"depth": n, **({"confidence": n} if self.confidence_files else {})}
 
 
 def guess_lidar_format(path: str | Path) -> str:

@@ -19,12 +19,12 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
 from dungeon.errors import InputError
-from dungeon.recordings.lidar import LidarRecording, check_rigid, png_header, read_png, rigid_mask, scale_intrinsics
+from dungeon.recordings.lidar import PngFramesRecording, check_png_frames, check_rigid, rigid_mask, scale_intrinsics
 
 FRAME_RE = re.compile(r"^frame_(\d+)\.json$")
 #: the colour image the intrinsics are given for, (H, W), when no frame_NNNNN.jpg says otherwise
@@ -38,19 +38,11 @@ def _name(kind: str, i: int, width: int) -> str:
 
 
 @dataclass
-class Scanner3dRecording(LidarRecording):
-    """One 3D Scanner App export: a :class:`LidarRecording` whose frames are per-frame PNG files."""
+class Scanner3dRecording(PngFramesRecording):
+    """One 3D Scanner App export: depth_NNNNN.png and conf_NNNNN.png a frame, and its info.json."""
 
     info: dict = field(default_factory=dict)
-    frame_names: list[str] = field(default_factory=list)  # "NNNNN" of each frame, in order
-    depth_files: bool = True
-    confidence_files: bool = True
-    color_shape: tuple[int, int] = COLOR_SHAPE
-
-    @property
-    def has_depth(self) -> bool:
-        """Whether the export holds depth_NNNNN.png files."""
-        return self.depth_files
+    NO_DEPTH = "the export has no depth_NNNNN.png files (export 'All Data' from the app)"
 
     def depth_path(self, k: int) -> Path:
         """depth_NNNNN.png of frame ``k``."""
@@ -59,27 +51,6 @@ class Scanner3dRecording(LidarRecording):
     def confidence_path(self, k: int) -> Path:
         """conf_NNNNN.png of frame ``k``."""
         return self.folder / f"conf_{self.frame_names[k]}.png"
-
-    def iter_frames(self, stride: int = 1) -> Iterator[tuple[int, np.ndarray, np.ndarray | None]]:
-        """(index, depth float32 metres (0 = no reading), confidence uint8 or None), read lazily."""
-        if not self.depth_files:
-            raise InputError("the export has no depth_NNNNN.png files (export 'All Data' from the app)",
-                             path=self.folder)
-        for k in range(0, len(self), max(1, int(stride))):
-            d = read_png(self.depth_path(k), self.depth_shape, np.uint16, "depth").astype(np.float32) * 1e-3
-            c = read_png(self.confidence_path(k), self.depth_shape, np.uint8, "confidence") if self.confidence_files else None
-            yield k, d, c
-
-    def count_frames(self, progress: Any = None) -> dict:
-        """Decode every depth and confidence image once (sizes checked); counts by kind."""
-        n = 0
-        for n, _ in enumerate(self.iter_frames(), 1):
-            if progress is not None:
-                progress("depth", n)
-        out = {"depth": n}
-        if self.confidence_files:
-            out["confidence"] = n
-        return out
 
 
 class Scanner3dReader:
@@ -247,20 +218,8 @@ def _check_images(folder: Path, names: list[str]) -> tuple[tuple[int, int], bool
         if kinds["conf"][0]:
             raise InputError("conf_NNNNN.png files but no depth_NNNNN.png: expected both", path=folder)
         return (192, 256), False, False
-    h0, w0, _, _ = png_header(folder / f"depth_{names[0]}.png")
-    shape = (h0, w0)
-    for kind, (present, bits) in kinds.items():
-        if not present:
-            continue
-        for n in names:
-            path = folder / f"{kind}_{n}.png"
-            h, w, depth, colour = png_header(path)
-            if (h, w) != shape:
-                raise InputError(f"image is {w}x{h}: expected {shape[1]}x{shape[0]} like depth_{names[0]}.png",
-                                 path=path)
-            if depth != bits or colour != 0:
-                raise InputError(f"PNG is {depth}-bit colour type {colour}: expected {bits}-bit greyscale "
-                                 f"({'millimetres' if kind == 'depth' else 'confidence 0/1/2'})", path=path)
+    conf = [folder / f"conf_{n}.png" for n in names] if kinds["conf"][0] else []
+    shape = check_png_frames([folder / f"depth_{n}.png" for n in names], conf, like=f"depth_{names[0]}.png")
     return shape, True, kinds["conf"][0]
 
 

@@ -40,7 +40,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from dungeon.simulate.writers import COLOR_K, DEPTH_H, DEPTH_W, DepthRenderer
+from dungeon.simulate.writers import COLOR_K, DepthRenderer
 
 #: the LiDAR apps `dungeon simulate --lidar-app` writes
 LIDAR_APPS = ("multiscan", "3dscannerapp", "strayscanner")

@@ -12,6 +12,9 @@
   the building frame (z up);
 * ``clock.json``: the phone and iPad clock offsets (and boot times);
 * ``aps.json``: every radio that day; ``walls.json``: the wall map; ``building.json``: parameters;
+* ``lidar_start.txt`` (beside the recording, only for 3D Scanner App and Stray Scanner, which record
+  no date): what the surveyor notes when starting the LiDAR recording, the WiFi phone's clock to
+  the whole second with its UTC offset (ISO 8601), as ``dungeon ingest --lidar-start`` takes it;
 * ``scans.npz`` (extra): each fresh WiFi scan's true time, building-frame position (at the scan's
   end, ``pos_building``; where its heard RSSI was generated, the 2.4 GHz sweep 1.65 s and 5 GHz
   0.7 s earlier, averaged over its readings: ``pos_building_rssi``) and RSSI.
@@ -56,6 +59,7 @@ class DayOutput:
     frames: int
     scans: int
     path_xy: np.ndarray | None = None  # (N, 2) the true walk, building frame
+    lidar_start: str | None = None  # the surveyor's note of the LiDAR start (apps without a date), ISO 8601
 
 
 @dataclass
@@ -89,6 +93,12 @@ def _write_json(path: Path, obj) -> None:
     tmp = path.with_name(path.name + ".part")
     with open(tmp, "w") as fh:
         json.dump(obj, fh, indent=1)
+    os.replace(tmp, path)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
     os.replace(tmp, path)
 
 
@@ -221,6 +231,9 @@ def simulate_day(
         rec = _write_lidar_app(lidar_app, folder, seed, day, uptime_ns, walk, building, depth_rng, walk_params.fps,
                                progress, arkit)
         rid = rec.name
+        # the app records no date: the surveyor reads the WiFi phone's clock on pressing record
+        noted = datetime.fromtimestamp(np.floor(T[0] + phone_off), tz=ZoneInfo(tz)).isoformat()
+        _write_text(folder / "lidar_start.txt", noted + "\n")
     # --- truth ---
     times_ns = np.round(T * 1e9).astype(np.int64)
     with open(truth / "trajectory.jsonl", "w") as fh:
@@ -262,7 +275,8 @@ def simulate_day(
     _write_json(truth / "walls.json", building.wall_map())
     _write_json(truth / "building.json", {**building.to_json(), "radio": radio_params_json(radio.params),
                                           "walk": walk_params.as_dict(), "seed": seed, "day": day})
-    return DayOutput(day, folder, csv_path, rec, truth, len(T), len(st), walk.pos_b[:, :2])
+    return DayOutput(day, folder, csv_path, rec, truth, len(T), len(st), walk.pos_b[:, :2],
+                     lidar_start=None if lidar_app == "multiscan" else noted)
 
 
 def simulate_phone_walk(out: Path, day: int, building: Building, radio0: RadioMap, seed: int, minutes: float,

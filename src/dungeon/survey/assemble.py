@@ -34,6 +34,9 @@ class SurveyOptions(Config):
     max_gap_s: float = setting(0.5, help="Refuse to interpolate across camera gaps longer than this (s).", gt=0)
     ssids: Sequence[str] | None = setting(None, help="Keep only these networks (default: all).", optional=True)
     offset_search_s: float = setting(5.0, help="Search +-this many seconds when estimating the offset.", gt=0)
+    start_search_s: float = setting(
+        30.0, help="Search +-this many seconds when the LiDAR recording's start was given by hand (--lidar-start).",
+        gt=0)
 
 
 @dataclass(frozen=True)
@@ -90,8 +93,10 @@ def assemble(capture: WifiCapture, rec: LidarRecording, options: SurveyOptions |
     if o.clock_offset_s is not None:
         clock = ClockEstimate(float(o.clock_offset_s), "given", 0.0)
     else:
-        clock = estimate_offset(scans, traj, search_s=o.offset_search_s)
-        clock.uncertainty_s = min(clock.uncertainty_s, o.offset_search_s) if np.isfinite(clock.uncertainty_s) else o.offset_search_s
+        # a start given by hand is good to tens of seconds; the recording's own clock to a few
+        search = o.start_search_s if rec.clock_info.get("method") == "given_start" else o.offset_search_s
+        clock = estimate_offset(scans, traj, search_s=search)
+        clock.uncertainty_s = min(clock.uncertainty_s, search) if np.isfinite(clock.uncertainty_s) else search
     shifted = [Scan(time=s.time + clock.offset_s, readings=tuple(
         r.__class__(r.bssid, r.rssi, r.ssid, r.freq, None if r.last_seen is None else r.last_seen + clock.offset_s)
         for r in s.readings), device=s.device) for s in scans]

@@ -1,21 +1,88 @@
-"""Clock sync between the phone (WiFi) and the iPad (camera): overlap check and offset estimate.
+"""Clock sync between the phone (WiFi) and the iPad (camera): placing the LiDAR recording in time,
+overlap check and offset estimate.
 
 Convention: ``offset_s`` is added to phone times to put them on the camera clock
 (``camera_time = phone_time + offset_s``).
+
+A LiDAR recording is placed in time (its camera clock made UTC) by, in order: a start time the
+user gives (``--lidar-start``, :func:`parse_start`), else its own wall clock (MultiScan's
+``timestamp_unix`` or recording id, a 3D Scanner App export's ``gpsTime``); one with neither
+(Stray Scanner, a 3D Scanner App export without a location fix) is refused by
+:func:`place_in_time` with what to pass. The offset estimate then refines the placement.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import numpy as np
 
-from dungeon.errors import AlignmentError
+from dungeon.errors import AlignmentError, ConfigError, InputError
 from dungeon.survey.pairing import interpolate
 from dungeon.types import Scan, Trajectory
+
+if TYPE_CHECKING:
+    from dungeon.recordings.lidar import LidarRecording
+
+#: how the apps are named in messages
+APP_NAMES = {"multiscan": "MultiScan", "3dscannerapp": "3D Scanner App", "strayscanner": "Stray Scanner"}
+START_EXAMPLE = "2023-12-06T22:25:14-05:00"
+
+
+def parse_start(text: str, tz: str | None = None) -> float:
+    """UTC seconds of a start time: ISO 8601 (``2023-12-06T22:25:14-05:00``, ``...Z``, a space for ``T``;
+    without an offset it is local time in ``tz``) or epoch seconds. ConfigError naming ``lidar_start``."""
+    t = text.strip()
+    try:
+        v = float(t)
+    except ValueError:
+        pass
+    else:
+        if math.isfinite(v) and v > 0:
+            return v
+        raise ConfigError(f"--lidar-start {text!r}: expected a positive number of epoch seconds or an ISO time like "
+                          f"{START_EXAMPLE}", field="lidar_start")
+    try:
+        d = datetime.fromisoformat(t.replace("z", "Z"))
+    except ValueError:
+        raise ConfigError(f"--lidar-start {text!r}: expected an ISO time with its zone like {START_EXAMPLE} "
+                          "(or epoch seconds)", field="lidar_start") from None
+    if d.tzinfo is None:
+        if not tz:
+            raise ConfigError(f"--lidar-start {text!r} has no UTC offset and no --tz was given: write it like "
+                              f"{START_EXAMPLE}", field="lidar_start")
+        try:
+            d = d.replace(tzinfo=ZoneInfo(tz))
+        except (ZoneInfoNotFoundError, ValueError):
+            raise ConfigError(f"unknown time zone {tz!r}", field="tz") from None
+    return d.timestamp()
+
+
+def place_in_time(rec: "LidarRecording", start_utc: float | None) -> "LidarRecording":
+    """The recording with UTC camera times: from ``start_utc`` when given, else its own clock.
+
+    A recording with no wall clock of its own and no ``start_utc`` is refused (InputError saying
+    to pass ``--lidar-start``); nothing else is changed.
+    """
+    if start_utc is not None:
+        before = rec.clock_info.get("method")
+        placed = rec.with_start(float(start_utc), method="given_start", uncertainty_s=0.0,
+                                replaced=before if before != "unanchored" else None)
+        placed.warnings = [w for w in rec.warnings if "no wall clock" not in w]  # it has one now
+        return placed
+    if rec.anchored:
+        return rec
+    app = APP_NAMES.get(rec.app, rec.app)
+    raise InputError(
+        f"the {app} recording {rec.id!r} has no wall-clock time (its times count from the device's boot), so it "
+        f"cannot be paired with the WiFi capture: pass --lidar-start with the moment the recording started, e.g. "
+        f"--lidar-start {START_EXAMPLE} (read off the WiFi phone's clock when you pressed record; the clock "
+        "estimate refines it by up to --start-search seconds)", path=rec.source_path, field="lidar_start")
 
 
 def _iso(t: float) -> str:

@@ -17,10 +17,10 @@ import numpy as np
 from dungeon.errors import ConfigError, ConflictError, InputError
 from dungeon.fingerprints.store import SiteStore, open_site_for_write, site_path
 from dungeon.recordings.base import FORMATS, get_reader
-from dungeon.recordings.lidar import read_lidar
+from dungeon.recordings.lidar import LIDAR_FORMATS, read_lidar
 from dungeon.survey.assemble import PairingStats, Survey, SurveyOptions, assemble
 from dungeon.survey.baseline import ExactSecondJoin
-from dungeon.survey.clock import ClockEstimate
+from dungeon.survey.clock import ClockEstimate, place_in_time
 from dungeon.types import FingerprintTable, Trajectory
 
 #: formats that `dungeon import` turns into fingerprints directly
@@ -66,13 +66,15 @@ class TableImport(ImportResult):
 
 @dataclass
 class SurveyIngest(ImportResult):
-    """A WiFi capture + a MultiScan recording stored as one survey (`dungeon ingest`)."""
+    """A WiFi capture + a LiDAR recording (any app) stored as one survey (`dungeon ingest`)."""
 
     clock: ClockEstimate | None = None  # the phone-to-camera offset
     pairing: PairingStats | None = None  # how scans got positions (Survey.stats)
     exact_second_join: ExactSecondJoin | None = None  # the original app's join, for comparison
     warnings: list[str] = field(default_factory=list)
     trajectory: dict[str, Any] | None = None  # the corrected trajectory used, and how far it moved the poses
+    lidar_app: str = "multiscan"  # the LiDAR recording's format
+    lidar_clock: dict[str, Any] = field(default_factory=dict)  # how the recording was placed in time
 
     def as_dict(self) -> dict:
         """JSON-ready."""
@@ -80,7 +82,8 @@ class SurveyIngest(ImportResult):
             "clock": None if self.clock is None else self.clock.as_dict(),
             "pairing": None if self.pairing is None else self.pairing.as_dict(),
             "exact_second_join": None if self.exact_second_join is None else self.exact_second_join.as_dict(),
-            "warnings": self.warnings, "trajectory": self.trajectory}
+            "warnings": self.warnings, "trajectory": self.trajectory,
+            "lidar_app": self.lidar_app, "lidar_clock": _jsonable(self.lidar_clock)}
 
 
 def publish_after(store: SiteStore, survey_ids: Sequence[int], new_ids: np.ndarray, note: str) -> int:
@@ -106,7 +109,7 @@ def import_table(
     site_path(data_dir, site)  # validates the name before any work
     get_reader(fmt)  # unknown format -> UnknownFormatError
     if fmt not in IMPORTABLE:
-        hint = " (use `dungeon ingest --wifi ... --multiscan ...`)" if fmt in ("wifi-csv", "multiscan") else ""
+        hint = " (use `dungeon ingest --wifi ... --lidar ...`)" if fmt == "wifi-csv" or fmt in LIDAR_FORMATS else ""
         raise ConfigError(
             f"format {fmt!r} holds no fingerprints{hint}: `dungeon import` takes {', '.join(IMPORTABLE)}",
             field="format",
@@ -174,13 +177,15 @@ class IngestPlan:
 
     survey: Survey
     wifi_path: Path
-    multiscan_path: Path
+    lidar_path: Path
     recording_id: str
     device: str
     tz: str
     depth_frames: dict
     warnings: list[str] = field(default_factory=list)
     trajectory: dict | None = None  # the corrected trajectory used for positions (None: raw ARKit poses)
+    lidar_app: str = "multiscan"  # the LiDAR recording's format
+    lidar_clock: dict = field(default_factory=dict)  # how the recording was placed in time (clock_info)
 
 
 #: a corrected trajectory may move a camera position by at most this much (beyond: another frame)
@@ -272,27 +277,33 @@ def read_wifi_side(path: str | Path, tz: str) -> Any:
 
 
 def prepare_survey(
-    wifi: str | Path, multiscan: str | Path, *, tz: str, options: SurveyOptions | None = None,
+    wifi: str | Path, lidar: str | Path, *, tz: str, options: SurveyOptions | None = None,
     check_depth: bool = True, progress: Progress | None = None, trajectory: str | Path | None = None,
+    lidar_start: float | None = None, lidar_format: str | None = None,
 ) -> IngestPlan:
-    """Read both recordings, check them, and pair scans with positions (nothing written).
+    """Read both recordings, check them, place the LiDAR one in time and pair scans with positions (nothing written).
 
+    ``lidar``: a recording folder of any LiDAR app (``lidar_format`` detected by content when None).
     ``trajectory``: a `dungeon map` folder or a trajectory.jsonl of this recording; its drift-corrected
-    positions replace the reported ARKit poses for the fingerprints.
+    positions replace the reported ARKit poses for the fingerprints. ``lidar_start``: UTC seconds of
+    the recording's first frame (:func:`dungeon.survey.clock.parse_start`), required for an app that
+    records no date; the phone-to-LiDAR offset estimate then refines it (``options.start_search_s``).
     """
     cap = read_wifi_side(wifi, tz)
-    rec = read_lidar(Path(multiscan))
+    rec = read_lidar(Path(lidar), lidar_format)
     traj_info = None
-    if trajectory is not None:
+    if trajectory is not None:  # on the recording's own clock (a map of a date-less recording is too)
         traj, file, map_dir = load_trajectory(trajectory)
         rec, traj_info = apply_trajectory(rec, traj, file)
         traj_info["map_dir"] = None if map_dir is None else str(map_dir.resolve())
-    if rec.clock_info.get("method") == "unanchored":
+    if lidar_start is None and rec.clock_info.get("method") == "unanchored" and rec.app == "multiscan":
         raise InputError("camera records have no timestamp_unix and the folder name is not a recording id: "
-                         "cannot put the camera on UTC", path=rec.source_path, field="timestamp_unix")
+                         "cannot put the camera on UTC (pass --lidar-start)", path=rec.source_path,
+                         field="timestamp_unix")
+    rec = place_in_time(rec, lidar_start)
     frames: dict = {}
     if check_depth and rec.has_depth:
-        cb = (lambda what, n: progress(f"checking {what} stream", n, len(rec))) if progress else None
+        cb = (lambda what, n: progress(f"checking {what} frames", n, len(rec))) if progress else None
         frames = rec.count_frames(cb)
     survey = assemble(cap, rec, options)
     if survey.stats.paired == 0:
@@ -309,7 +320,11 @@ def prepare_survey(
             f"{survey.stats.outside_trajectory} scans outside the camera time range and "
             f"{survey.stats.refused_gap} across camera gaps > {survey.stats.max_gap_s} s got no position"
         )
-    return IngestPlan(survey, Path(wifi), Path(multiscan), rec.id, rec.device, tz, frames, warnings, traj_info)
+    if lidar_start is not None and survey.clock.method != "estimated" and survey.clock.method != "given":
+        warnings.append("the clock estimate could not refine --lidar-start (no revisited places to pair scans "
+                        f"by): positions rely on the start as given (+-{survey.clock.uncertainty_s:g} s)")
+    return IngestPlan(survey, Path(wifi), Path(lidar), rec.id, rec.device, tz, frames, warnings, traj_info,
+                      lidar_app=rec.app, lidar_clock=dict(rec.clock_info))
 
 
 def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, allow_duplicate: bool = False,
@@ -331,11 +346,13 @@ def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, al
             first = not store.surveys()
             frame = "site" if first else "own"
             sid = store.add_survey(
-                name or plan.recording_id, "multiscan+wifi-csv", [plan.multiscan_path, plan.wifi_path],
+                name or plan.recording_id, f"{plan.lidar_app}+wifi-csv", [plan.lidar_path, plan.wifi_path],
                 device=plan.device, start_utc=s.start_utc, end_utc=s.end_utc, timezone=plan.tz,
                 clock_offset_s=s.clock.offset_s, frame=frame,
                 meta={
-                    "multiscan": str(plan.multiscan_path.resolve()), "wifi": str(plan.wifi_path.resolve()),
+                    **({"multiscan": str(plan.lidar_path.resolve())} if plan.lidar_app == "multiscan" else {}),
+                    "lidar": str(plan.lidar_path.resolve()), "lidar_app": plan.lidar_app,
+                    "lidar_clock": _jsonable(plan.lidar_clock), "wifi": str(plan.wifi_path.resolve()),
                     "recording_id": plan.recording_id, "clock": s.clock.as_dict(), "pairing": s.stats.as_dict(),
                     "exact_second_join": s.baseline.as_dict(), "depth_frames": plan.depth_frames,
                     "times": "camera clock (UTC s)", "positions": positions, **extra,
@@ -346,7 +363,12 @@ def store_survey(plan: IngestPlan, data_dir: str | Path | None, site: str, *, al
             version = store.publish(ids, f"ingest {plan.recording_id}") if first else None
     return SurveyIngest(site, [sid], len(s.table), len(s.table.bssids), version, frame, clock=s.clock,
                         pairing=s.stats, exact_second_join=s.baseline, warnings=list(plan.warnings),
-                        trajectory=plan.trajectory)
+                        trajectory=plan.trajectory, lidar_app=plan.lidar_app, lidar_clock=plan.lidar_clock)
+
+
+def _jsonable(d: dict) -> dict:
+    """A clock_info dict for JSON (infinite uncertainties as None)."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
 @dataclass(frozen=True)

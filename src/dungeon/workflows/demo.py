@@ -70,6 +70,9 @@ class DemoConfig(Config):
     phone_minutes: float = setting(4.0, help="Length of the phone-only walk (minutes).", gt=0)
     phone_format: str = setting("getsensordata", choices=("getsensordata", "ms-trace"),
                                 help="The phone-only walk's log format.")
+    lidar_app: str = setting("multiscan", choices=("multiscan", "3dscannerapp", "strayscanner"),
+                             help="The LiDAR app whose format the walks are recorded in (3D Scanner App and Stray "
+                             "Scanner record no date: ingest places them with the start the surveyor noted).")
 
     def validate(self) -> None:
         super().validate()
@@ -110,13 +113,14 @@ def _as_scans(table) -> list[dict]:
 def stage_simulate(state: DemoState, minutes: float, test_minutes: float, fps: float,
                    progress: Counter | None = None, building: dict | None = None,
                    later_walks: str = "surveyed", phone_days: tuple[int, ...] = (),
-                   phone_format: str = "getsensordata", phone_minutes: float | None = None) -> Scenario:
-    """Write the scenario (day-0 survey + test walks + phone-only walks)."""
+                   phone_format: str = "getsensordata", phone_minutes: float | None = None,
+                   lidar_app: str = "multiscan") -> Scenario:
+    """Write the scenario (day-0 survey + test walks + phone-only walks), its LiDAR walks in ``lidar_app``'s format."""
     state.scenario = simulate_scenario(
         state.work / "scenario", seed=state.seed, days=state.days, minutes=minutes, test_minutes=test_minutes,
         building=building, walk={"fps": fps}, tz=TZ, progress=progress, later_walks=later_walks,
         radio={"shared_history": True},  # one history of changes: day 9's radio is day 10's but a day younger
-        phone_days=phone_days, phone_format=phone_format, phone_minutes=phone_minutes,
+        phone_days=phone_days, phone_format=phone_format, phone_minutes=phone_minutes, lidar_app=lidar_app,
     )
     return state.scenario
 
@@ -146,15 +150,18 @@ def stage_ingest(state: DemoState, progress: Counter | None = None, day: int = 0
                  trajectory: str | Path | None = None) -> int:
     """`dungeon ingest` of a day: the site's first survey defines its frame and is published,
     a later one is stored in its own frame until aligned. ``trajectory``: a map folder."""
+    from dungeon.survey.clock import parse_start
     from dungeon.survey.ingest import prepare_survey
     from dungeon.workflows.surveys import store_prepared
 
     dd = state.scenario.day(day)
+    # an app without a date: the start the surveyor noted (the simulator's lidar_start.txt)
+    start = None if dd.lidar_start is None else parse_start(dd.lidar_start)
     plan = prepare_survey(dd.wifi_csv, dd.recording, tz=TZ, check_depth=False, progress=progress,
-                          trajectory=trajectory)
+                          trajectory=trajectory, lidar_start=start)
     if day == 0 and trajectory is not None and state.mapped is not None:
         # what the corrected trajectory buys the fingerprint map: its positions against the truth
-        raw = prepare_survey(dd.wifi_csv, dd.recording, tz=TZ, check_depth=False).survey
+        raw = prepare_survey(dd.wifi_csv, dd.recording, tz=TZ, check_depth=False, lidar_start=start).survey
         errs = []
         for surv in (raw, plan.survey):
             t = surv.table
@@ -262,10 +269,13 @@ def stage_localize(state: DemoState, day: int) -> dict[str, Score]:
         if day in state.aligned and survey["frame"] == "site":  # a refused day stays in its own frame
             err = float(np.nanmedian(np.linalg.norm(q.positions - truth, axis=1)))
             offset = float(survey["clock_offset_s"] or 0.0)
+            meta = survey.get("meta") or {}
+            given = (meta.get("lidar_clock") or {}).get("method") == "given_start"
             state.aligned[day] = replace(
                 state.aligned[day], fingerprint_error_m=err, clock_offset_s=offset,
-                clock_method=str(((survey.get("meta") or {}).get("clock") or {}).get("method", "")),
-                clock_error_s=clock_error_s(sc, day, offset, TZ))
+                clock_method=str((meta.get("clock") or {}).get("method", "")),
+                clock_error_s=clock_error_s(sc, day, offset, TZ,
+                                            meta["lidar_clock"]["first_frame_utc"] if given else None))
         times = q.times
     else:
         cap = get_reader("wifi-csv").read(sc.day(day).wifi_csv, tz=TZ)
@@ -449,7 +459,7 @@ def run_demo(
     ok, _ = stage("simulate", lambda: stage_simulate(state, minutes, test_minutes, fps,
                                                      rep.counter("simulate", cumulative=False), building,
                                                      cfg.later_walks, phone_days, cfg.phone_format,
-                                                     cfg.phone_minutes))
+                                                     cfg.phone_minutes, cfg.lidar_app))
     if not ok:
         return _result(state, t0, None)
     mcfg = map_config if map_config is not None else (default_map_config(cfg.map_voxel_m) if lidar else None)

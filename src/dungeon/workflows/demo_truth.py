@@ -98,18 +98,22 @@ def phone_minus_true_s(scenario: Scenario, day: int) -> float:
     return float(json.loads((scenario.day(day).truth / "clock.json").read_text())["phone_clock_minus_true_s"])
 
 
-def clock_error_s(scenario: Scenario, day: int, offset_s: float, tz: str) -> float:
+def clock_error_s(scenario: Scenario, day: int, offset_s: float, tz: str, camera_start_utc: float | None = None) -> float:
     """An ingest's phone-to-camera offset minus the true one (s) for day ``day``.
 
-    The true offset is the iPad's clock minus the phone's (``clock.json``) less the WiFi reader's
-    bias on the phone's boot time (its estimate minus the true boot), which the offset absorbs.
+    The true offset is the camera's clock minus the phone's less the WiFi reader's bias on the
+    phone's boot time (its estimate minus the true boot), which the offset absorbs. The camera's
+    clock is the iPad's (``clock.json``), or, for a recording placed in time by a given start
+    (``camera_start_utc``, its first frame's UTC), that start's error against the true start.
     """
     from dungeon.recordings.base import get_reader
 
     dd = scenario.day(day)
     clock = json.loads((dd.truth / "clock.json").read_text())
     boot_bias = get_reader("wifi-csv").read(dd.wifi_csv, tz=tz).boot_offset_s - clock["phone_boot_epoch_s"]
-    return float(offset_s - (clock["ipad_clock_minus_true_s"] - clock["phone_clock_minus_true_s"] - boot_bias))
+    camera = (clock["ipad_clock_minus_true_s"] if camera_start_utc is None
+              else camera_start_utc - clock["recording_start_true_epoch_s"])
+    return float(offset_s - (camera - clock["phone_clock_minus_true_s"] - boot_bias))
 
 
 def building_to_site(scenario: Scenario, pos_building: np.ndarray) -> np.ndarray:

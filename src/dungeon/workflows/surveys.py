@@ -1,6 +1,6 @@
 """A site's surveys: ingest -> (LiDAR map) -> align -> merge, the one implementation the CLI and the service run.
 
-- :func:`ingest_survey`: a WiFi capture + a MultiScan recording -> a stored survey
+- :func:`ingest_survey`: a WiFi capture + a LiDAR recording (any app) -> a stored survey
   (:mod:`dungeon.survey.ingest`). A site's first survey defines its frame and is published; when it
   carries a `dungeon map` folder, the site's LiDAR cloud and floor plan come from that map.
 - :func:`align_and_merge`: a later survey registered into the site frame
@@ -28,17 +28,20 @@ if TYPE_CHECKING:
 
 
 def ingest_survey(
-    wifi: str | Path, multiscan: str | Path, data_dir: str | Path | None, site: str, *, tz: str,
+    wifi: str | Path, lidar: str | Path, data_dir: str | Path | None, site: str, *, tz: str,
     options: SurveyOptions | None = None, check_depth: bool = True, trajectory: str | Path | None = None,
     name: str | None = None, allow_duplicate: bool = False, progress: Counter | None = None,
+    lidar_start: float | None = None, lidar_format: str | None = None,
 ) -> SurveyIngest:
     """Read, check and pair both recordings, then store the survey (nothing is written on a bad input).
 
+    ``lidar``: the recording folder of any LiDAR app (``lidar_format`` detected when None);
+    ``lidar_start``: UTC seconds of its first frame, for an app that records no date.
     ``trajectory``: a `dungeon map` folder (or a trajectory.jsonl) of this recording whose
     drift-corrected positions replace the reported ARKit poses.
     """
-    plan = prepare_survey(wifi, multiscan, tz=tz, options=options, check_depth=check_depth, progress=progress,
-                          trajectory=trajectory)
+    plan = prepare_survey(wifi, lidar, tz=tz, options=options, check_depth=check_depth, progress=progress,
+                          trajectory=trajectory, lidar_start=lidar_start, lidar_format=lidar_format)
     return store_prepared(plan, data_dir, site, name=name, allow_duplicate=allow_duplicate)
 
 
