@@ -69,7 +69,8 @@ class ParticleConfig(Config):
     outlier_prob: float = setting(0.1, help="chance that a fix is wild (uniform over the outlier disc)",
                                   ge=0, lt=1)
     outlier_radius_m: float = setting(30.0, help="radius (m) of the wild-fix disc", gt=0)
-    fix_inflation: float = setting(1.0, help="factor on the fix's sigma (consecutive fixes are correlated)",
+    fix_inflation: float = setting(1.25, help="factor on the fix's sigma (consecutive fixes are correlated; "
+                                   "chosen on the MS F1/F2 database walks' own validation split)",
                                    gt=0)
     resample_ess: float = setting(0.5, help="resample when the effective sample size falls below this x N",
                                   gt=0, le=1)
