@@ -113,7 +113,8 @@ class ReplayResult:
 
     def summary(self) -> dict[str, Any]:
         """``{"walks", "scans", "per_scan", "tracked", "tracked_wifi_only"[, "tracked_smoothed"]}`` and context."""
-        out: dict[str, Any] = {"floor": self.floor, **score(self.walks, self.config.smoother_lag_s is not None)}
+        out: dict[str, Any] = {"floor": self.floor,
+                               **score(self.walks, self.config.smoother_lag_s is not None).as_dict()}
         out["database_walks"] = self.database_walks
         out["calibration"] = self.calibration.as_dict()
         out["walls"] = self.walls
@@ -125,26 +126,53 @@ def _stack(walks: Sequence[WalkReplay], attr: str) -> np.ndarray:
     return np.vstack(parts) if parts else np.zeros((0, 3))
 
 
-def score(walks: Sequence[WalkReplay], smoothed: bool = False) -> dict[str, Any]:
+@dataclass(frozen=True)
+class ReplayScore:
+    """Table 1 (``summarize``: 2-D and 3-D) of each estimator over replayed walks, and who answered."""
+
+    walks: int
+    scans: int
+    per_scan: dict[str, Any]  # the localizer's fixes, scan by scan
+    tracked: dict[str, Any]  # the fused track (IMU steps + fixes + walls)
+    tracked_wifi_only: dict[str, Any]  # the Kalman track (fixes alone)
+    tracked_by_particles: float  # share of the scans the particle filter answered
+    motion_status: dict[str, int]  # how often each motion status was seen
+    tracked_smoothed: dict[str, Any] | None = None  # the fixed-lag smoother (with smoother_lag_s)
+    smoothed: dict[str, Any] | None = None  # the whole-walk smoother (when every walk has it)
+    smoothed_coverage: float | None = None  # share of scans within the smoother's 68 % radius
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON form: the keys above, the smoothers' only when they ran."""
+        out: dict[str, Any] = {"walks": self.walks, "scans": self.scans, "per_scan": self.per_scan,
+                               "tracked": self.tracked, "tracked_wifi_only": self.tracked_wifi_only}
+        if self.tracked_smoothed is not None:
+            out["tracked_smoothed"] = self.tracked_smoothed
+        if self.smoothed is not None:
+            out["smoothed"], out["smoothed_coverage"] = self.smoothed, self.smoothed_coverage
+        out["tracked_by_particles"], out["motion_status"] = self.tracked_by_particles, self.motion_status
+        return out
+
+
+def score(walks: Sequence[WalkReplay], smoothed: bool = False) -> ReplayScore:
     """Table 1 (``summarize``) of each estimator over the walks' scans, and who answered."""
     truth = _stack(walks, "truth")
-    out: dict[str, Any] = {"walks": len(walks), "scans": int(len(truth))}
-    for key in ("per_scan", "tracked", "tracked_wifi_only"):
-        out[key] = summarize(_stack(walks, key), truth)
-    if smoothed:
-        out["tracked_smoothed"] = summarize(_stack(walks, "smoothed"), truth)
+    fixed = {key: summarize(_stack(walks, key), truth) for key in ("per_scan", "tracked", "tracked_wifi_only")}
+    lagged = summarize(_stack(walks, "smoothed"), truth) if smoothed else None
+    offline, coverage = None, None
     if walks and all(w.offline is not None for w in walks):
         est = _stack(walks, "offline")
-        out["smoothed"] = summarize(est, truth)
+        offline = summarize(est, truth)
         radius = np.concatenate([w.offline_radius for w in walks])
         err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
         ok = np.isfinite(err) & np.isfinite(radius)
-        out["smoothed_coverage"] = float(np.mean(err[ok] <= radius[ok])) if ok.any() else float("nan")
+        coverage = float(np.mean(err[ok] <= radius[ok])) if ok.any() else float("nan")
     sources = [x for w in walks for x in w.sources]
-    out["tracked_by_particles"] = float(np.mean([x == "particles" for x in sources])) if sources else 0.0
     motions = [m for w in walks for m in w.motion]
-    out["motion_status"] = {m: motions.count(m) for m in sorted(set(motions))}
-    return out
+    return ReplayScore(
+        walks=len(walks), scans=int(len(truth)), **fixed,
+        tracked_by_particles=float(np.mean([x == "particles" for x in sources])) if sources else 0.0,
+        motion_status={m: motions.count(m) for m in sorted(set(motions))},
+        tracked_smoothed=lagged, smoothed=offline, smoothed_coverage=coverage)
 
 
 # ---------------------------------------------------------------------- one walk
@@ -332,7 +360,8 @@ def replay_ms_floor(folder: str | Path, config: ReplayConfig | None = None, *, p
 
 def pooled(results: Sequence[ReplayResult]) -> dict[str, Any]:
     """Table 1 of several replays' scans pooled (as if one floor), with tracked / per-scan mean."""
-    out = score([w for r in results for w in r.walks], all(r.config.smoother_lag_s is not None for r in results))
+    out = score([w for r in results for w in r.walks],
+                all(r.config.smoother_lag_s is not None for r in results)).as_dict()
     base = out["per_scan"]["mean_2d"]
     out["tracked_over_per_scan"] = out["tracked"]["mean_2d"] / base if base and math.isfinite(base) else float("nan")
     return out

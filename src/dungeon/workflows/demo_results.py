@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from dungeon.simulate.realism import PAPER_MEDIAN
+from dungeon.tracking.replay import ReplayScore
 from dungeon.workflows.progress import StageRun
 
 #: stages whose failure fails the demo (the WiFi evaluation); the LiDAR ones only fall back
@@ -90,12 +91,11 @@ class DayTracking:
     motion_status: dict[str, int]  # how often each motion status was seen
 
     @classmethod
-    def from_score(cls, score: dict[str, Any]) -> "DayTracking":
-        """From the mapping :func:`dungeon.tracking.replay.score` returns."""
-        return cls(walks=int(score["walks"]), scans=int(score["scans"]), per_scan=score["per_scan"],
-                   tracked=score["tracked"], tracked_wifi_only=score["tracked_wifi_only"],
-                   tracked_by_particles=float(score["tracked_by_particles"]),
-                   motion_status=dict(score["motion_status"]))
+    def from_score(cls, score: ReplayScore) -> "DayTracking":
+        """From what :func:`dungeon.tracking.replay.score` returns."""
+        return cls(walks=score.walks, scans=score.scans, per_scan=score.per_scan, tracked=score.tracked,
+                   tracked_wifi_only=score.tracked_wifi_only, tracked_by_particles=score.tracked_by_particles,
+                   motion_status=dict(score.motion_status))
 
     def fused_over_per_scan(self) -> float:
         """Mean 2-D error of the fused track over the per-scan fixes' (nan without per-scan error)."""
