@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dungeon.simulate.realism import PAPER_MEDIAN
-from dungeon.tracking.replay import ReplayScore
 from dungeon.workflows.progress import StageRun
+
+if TYPE_CHECKING:  # the tracker (SciPy) is not loaded for `dungeon demo --help`
+    from dungeon.tracking.replay import ReplayScore
 
 #: stages whose failure fails the demo (the WiFi evaluation); the LiDAR ones only fall back
 CORE = ("simulate", "ingest day 0")
@@ -91,7 +93,7 @@ class DayTracking:
     motion_status: dict[str, int]  # how often each motion status was seen
 
     @classmethod
-    def from_score(cls, score: ReplayScore) -> "DayTracking":
+    def from_score(cls, score: "ReplayScore") -> "DayTracking":
         """From what :func:`dungeon.tracking.replay.score` returns."""
         return cls(walks=score.walks, scans=score.scans, per_scan=score.per_scan, tracked=score.tracked,
                    tracked_wifi_only=score.tracked_wifi_only, tracked_by_particles=score.tracked_by_particles,
