@@ -37,35 +37,38 @@ def _p75_by_hand(train_dir: Path, test_dir: Path) -> float:
 
 
 def test_acceptance_command_on_real_months(uji, tmp_path, capsys):
-    code = main(["ageing", str(uji), "--json", "--report", str(tmp_path / "rep")])
+    """Months 01, 12, 13 (before and after the AP loss): the acceptance command's columns and figures."""
+    root = _link_months(uji, tmp_path / "uji", ["01", "12", "13"])
+    code = main(["ageing", str(root), "--json", "--report", str(tmp_path / "rep")])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     months = out["months"]
-    present = sorted(int(d.name) for d in (uji / "db").iterdir() if d.is_dir())
-    assert [m["month"] for m in months] == present
+    assert [m["month"] for m in months] == [1, 12, 13]
     for m in months:
-        for key in ("fixed_p75", "refreshed_p75", "same_month_p75", "refreshed_fraction", "floor_hit_rate"):
+        for key in ("fixed_p75", "fixed_traffic_p75", "refreshed_p75", "same_month_p75", "refreshed_fraction",
+                    "floor_hit_rate", "fixed_default_p75", "refreshed_default_p75"):
             assert isinstance(m[key], float), key
-        assert 3.0 <= m["fixed_p75"] <= 3.8  # the dataset's reference: about 3.4 m
-        assert 3.0 <= m["same_month_p75"] <= 3.8  # about 3.3 m
-        assert 3.0 <= m["refreshed_p75"] <= 3.8
+        assert 3.0 <= m["same_month_p75"] <= 3.8  # the dataset's reference: about 3.3 m
+        assert 2.8 <= m["fixed_default_p75"] <= 3.8 and 2.8 <= m["refreshed_default_p75"] <= 3.8
         assert m["floor_hit_rate"] > 0.99
         assert 0.0 <= m["refreshed_fraction"] <= 0.2
-        # the refresh never makes a month worse than the fixed map; the traffic lesson does not either
-        assert m["refreshed_p75"] <= 1.05 * m["fixed_p75"], m
-        assert isinstance(m["fixed_traffic_p75"], float) and m["fixed_traffic_p75"] <= 1.05 * m["fixed_p75"], m
+        assert m["recollected"] <= 115 and m["refreshed_fraction"] == round(m["recollected"] / 576, 4)
+        assert m["refreshed_p75"] <= 1.05 * m["fixed_p75"], m  # the refresh never makes a month worse
     first = months[0]
-    assert first["fixed_p75"] == first["refreshed_p75"] == first["same_month_p75"]
-    assert first["refreshed_fraction"] == 0.0
-    # at most 20 % of a month's 576 training fingerprints, and only where the error grew
-    assert all(m["recollected"] <= 115 and m["refreshed_fraction"] == round(m["recollected"] / 576, 4)
-               for m in months)
-    assert months[1]["recollected"] == 0  # month 01's own check scans show no decay yet
-    # the fixed map's figure equals an independent implementation of the protocol (month 02)
-    assert months[1]["fixed_p75"] == pytest.approx(_p75_by_hand(uji / "db" / "01", uji / "db" / "02"), abs=1e-3)
+    assert first["fixed_p75"] == first["refreshed_p75"] == first["same_month_p75"] == first["fixed_traffic_p75"]
+    assert first["refreshed_fraction"] == 0.0 and first["traffic_scans"] == 0
+    for m in months[1:]:
+        # ~27 APs are gone from month 12 on: the month-01 map decays (reference months 1-10: ~3.4 m) ...
+        assert m["fixed_p75"] >= 3.9
+        # ... and the unlabelled traffic alone (no positions read) finds them and brings it back
+        assert m["vanished_aps"] >= 20 and m["traffic_scans"] >= 576
+        assert m["fixed_traffic_p75"] <= 3.45 and m["refreshed_p75"] <= 3.55
+    # the fixed map's figure equals an independent implementation of the protocol (month 12)
+    assert months[1]["fixed_p75"] == pytest.approx(_p75_by_hand(uji / "db" / "01", uji / "db" / "12"), abs=1e-3)
     png = tmp_path / "rep" / "ageing.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert len((tmp_path / "rep" / "ageing.csv").read_text().splitlines()) == len(months) + 1
+    csv = (tmp_path / "rep" / "ageing.csv").read_text().splitlines()
+    assert len(csv) == len(months) + 1 and "fixed_default_p75" in csv[0]
 
 
 def _link_months(uji: Path, dst: Path, months: list[str], skip: set[str] = frozenset()) -> Path:
@@ -199,3 +202,37 @@ def test_traffic_finds_a_vanished_ap_without_positions():
     assert np.nanmean(after) < np.nanmean(before)
     # traffic that still hears every AP teaches nothing
     assert learn(db, field(grid(0.5, 29.5, 0.5, 11.5, 1.5), seed=3), ApHealthConfig(k=3, fill=-100.0)).vanished == []
+
+
+def test_traffic_learns_offsets_new_aps_and_densifies_without_positions():
+    """A shifted AP's offset is learnt and applied, a new AP is reported, traffic rows join the map."""
+    from dungeon.freshness.locate import errors_2d, knn_locate
+    from dungeon.freshness.traffic import ApHealthConfig, apply, densify, learn
+    from tests.helpers.radio_field import AP_XY, grid
+    from tests.helpers.radio_field import make_field as field
+
+    db = field(grid(0, 30, 0, 12, 1.0), seed=1)
+    louder = list(AP_XY)[4]
+    new_ap = {**AP_XY, "bb:00:00:00:00:99": (15, 6)}
+    later = field(grid(0.5, 29.5, 0.5, 11.5, 1.5), aps=new_ap, seed=2, offsets={louder: 8.0})
+    traffic = later.subset(np.arange(0, len(later), 2))
+    queries = later.subset(np.arange(1, len(later), 2))
+    traffic.positions[:] = np.nan  # what the traffic teaches needs no positions
+    cfg = ApHealthConfig(k=3, fill=-100.0)
+    health = learn(db, traffic, cfg)
+    assert health.vanished == []
+    # +8 dB; the neighbours found with the shifted reading absorb part of it
+    assert list(health.shifted) == [louder] and 4.0 <= health.shifted[louder] <= 10.0
+    assert list(health.appeared) == ["bb:00:00:00:00:99"]
+    corrected = apply(db, health)
+    before = errors_2d(knn_locate(db, queries, k=3, fill=-100.0), queries)
+    after = errors_2d(knn_locate(corrected, queries, k=3, fill=-100.0), queries)
+    assert np.nanmean(after) < np.nanmean(before)
+    dense = densify(corrected, traffic, cfg)
+    added = dense.subset(dense.ids < 0)
+    assert len(dense) == len(db) + len(traffic) and len(added) == len(traffic)
+    assert np.isfinite(added.positions).all() and (added.survey_ids == -1).all()
+    assert "bb:00:00:00:00:99" not in {dense.bssids[j] for j in np.unique(dense.readings.indices)}
+    # the pseudo-positions come from the map: near the traffic's true (unread) positions
+    truth = later.subset(np.arange(0, len(later), 2)).positions[:, :2]
+    assert np.median(np.linalg.norm(added.positions[:, :2] - truth, axis=1)) < 2.5

@@ -102,17 +102,18 @@ def ageing(
     budget: float = typer.Option(0.2, "--budget", help="Fraction of a month's training fingerprints re-collected, in (0, 1]."),
     report: Optional[Path] = typer.Option(None, "--report", help="Report folder (default: reports/ageing/<time>, with a 'latest' link)."),
     radius: float = typer.Option(1.0, "--radius", help="Merge: a new fingerprint supersedes older ones within this (m)."),
-    keep_old: bool = typer.Option(False, "--keep-old", help="Merge: add re-collected fingerprints without superseding."),
+    keep_old: bool = typer.Option(True, "--keep-old/--supersede", help="Merge: add re-collected fingerprints to the old ones (default), or let them supersede older ones within --radius when a day newer."),
     cell: float = typer.Option(2.0, "--cell", help="Area size (m) used to choose what to re-collect."),
     correct: bool = typer.Option(True, "--correct/--no-correct", help="Apply the per-AP shifts the re-collection reveals to the kept old fingerprints."),
     strategy: str = typer.Option("decay", "--strategy", help="decay: only areas whose error grew (largest growth first); worst: the worst areas."),
     min_decay: float = typer.Option(1.0, "--min-decay", help="With --strategy decay: growth of an area's expected error (m) that triggers a refresh."),
     k: int = typer.Option(9, "--k", help="Neighbours of the k-NN (protocol: 9)."),
     fill: float = typer.Option(-105.0, "--fill", help="dBm for a missing reading (protocol: -105)."),
-    traffic: bool = typer.Option(True, "--traffic/--no-traffic", help="Learn per-AP health from the earlier months' unlabelled test scans (fixed_traffic column; also applied to the refreshed map)."),
+    traffic: bool = typer.Option(True, "--traffic/--no-traffic", help="Learn per-AP health from unlabelled scans (the previous month's test scans and this month's training scans, positions never read): vanished APs dropped, level offsets applied, the scans added at their estimated positions (fixed_traffic column; the refreshed map is served the same way)."),
     guard: bool = typer.Option(True, "--guard/--no-guard", help="Validate each refresh on held-back re-collected scans; refuse one that raises the error."),
     simulated: Optional[str] = typer.Option(None, "--simulated", help="Instead of DATA: simulate these days from the radio model, e.g. 0,1,2,10,20."),
     seed: int = typer.Option(7, "--seed", help="Simulator seed (with --simulated)."),
+    default: bool = typer.Option(True, "--default/--no-default", help="Also fit the product's default localizer on the fixed and refreshed maps (fixed_default_p75, refreshed_default_p75; slower)."),
     as_json: bool = JsonOpt,
 ) -> None:
     """Fixed vs refreshed vs same-month map error, month by month (UJI long-term protocol).
@@ -122,11 +123,10 @@ def ageing(
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from dungeon.fingerprints.merge import MergePolicy
-    from dungeon.freshness.ageing import AgeingConfig, ageing_study, plot_ageing
+    from dungeon.freshness.ageing import AgeingConfig, RefreshPolicy, ageing_study, plot_ageing
 
     cfg = AgeingConfig(budget=budget, cell_m=cell, correct=correct, k=k, fill=fill, strategy=strategy,
-                       min_decay_m=min_decay, traffic=traffic, guard=guard, policy=MergePolicy(
+                       min_decay_m=min_decay, traffic=traffic, guard=guard, default_localizer=default, policy=RefreshPolicy(
         radius_m=radius, min_age_gap_s=1e15 if keep_old else 86400.0, max_radius_m=max(10.0, radius))).validate()
     from dungeon.errors import ConfigError
 
@@ -160,9 +160,11 @@ def ageing(
     d = res.to_dict()
     plot = plot_ageing(res, folder / "ageing.png")
     (folder / "ageing.json").write_text(json.dumps(d, indent=2))
-    lines = ["month,fixed_p75,fixed_traffic_p75,refreshed_p75,same_month_p75,refreshed_fraction,floor_hit_rate,"
-             "recollected,refresh_refused"]
+    lines = ["month,fixed_p75,fixed_traffic_p75,refreshed_p75,same_month_p75,fixed_default_p75,refreshed_default_p75,"
+             "refreshed_fraction,floor_hit_rate,recollected,refresh_refused"]
     lines += [f"{m.month},{m.fixed_p75},{m.fixed_traffic_p75},{m.refreshed_p75},{m.same_month_p75},"
+              f"{'' if m.fixed_default_p75 is None else m.fixed_default_p75},"
+              f"{'' if m.refreshed_default_p75 is None else m.refreshed_default_p75},"
               f"{m.refreshed_fraction},{m.floor_hit_rate},{m.recollected},{int(m.refresh_refused)}" for m in res.months]
     (folder / "ageing.csv").write_text("\n".join(lines) + "\n")
     d["report"] = {"folder": str(folder), "plot": str(plot)}
@@ -170,12 +172,12 @@ def ageing(
         print_json(d)
         return
     t = Table(title=f"Ageing ({res.source}): 75th percentile 2-D error (m)")
-    for c in (res.unit, "fixed", "fixed + traffic", "refreshed", f"same {res.unit}", "re-collected",
-              "floor hit (fixed)"):
+    for c in (res.unit, "fixed", "fixed + traffic", "refreshed", f"same {res.unit}", "default fixed",
+              "default refreshed", "re-collected", "floor hit (fixed)"):
         t.add_column(c, justify="right")
     for m in res.months:
         t.add_row(str(m.month), f"{m.fixed_p75:.2f}", f"{m.fixed_traffic_p75:.2f}", f"{m.refreshed_p75:.2f}",
-                  f"{m.same_month_p75:.2f}",
+                  f"{m.same_month_p75:.2f}", fmt_value(m.fixed_default_p75), fmt_value(m.refreshed_default_p75),
                   f"{m.recollected} ({m.refreshed_fraction:.0%})" + (" refused" if m.refresh_refused else ""),
                   f"{m.floor_hit_rate:.3f}")
     out.print(t)

@@ -197,7 +197,8 @@ HOLDOUT_CELL_M = 4.0
 
 
 def stack_tables(parts: list[FingerprintTable]) -> FingerprintTable:
-    """The rows of every table in order, over the union of their AP columns (sparse)."""
+    """The rows of every table in order, over the union of their AP columns (sparse); survey ids kept
+    when every part has them."""
     from dungeon.types import RssiMatrix
 
     bssids = list(dict.fromkeys(b for t in parts for b in t.bssids))
@@ -206,7 +207,8 @@ def stack_tables(parts: list[FingerprintTable]) -> FingerprintTable:
                                                            len(bssids)) for t in parts])
     cat = lambda name: np.concatenate([np.asarray(getattr(t, name)) for t in parts])  # noqa: E731
     return FingerprintTable(bssids=bssids, readings=readings, positions=cat("positions"), floors=cat("floors"),
-                            buildings=cat("buildings"), times=cat("times"), ids=cat("ids"))
+                            buildings=cat("buildings"), times=cat("times"), ids=cat("ids"),
+                            survey_ids=cat("survey_ids") if all(t.survey_ids is not None for t in parts) else None)
 
 
 def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePolicy,

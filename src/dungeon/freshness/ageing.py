@@ -28,16 +28,21 @@ from __future__ import annotations
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable
+from dataclasses import replace
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from dungeon.config import Config, nested, setting
 from dungeon.errors import InputError, NotFoundError
-from dungeon.fingerprints.merge import MergePolicy, plan_merge
+from dungeon.fingerprints.merge import MergePolicy, plan_merge, stack_tables
 from dungeon.freshness.changes import ChangeParams, area_errors
+from dungeon.freshness.traffic import ApHealth, ApHealthConfig, apply, densify, learn, only_columns
 from dungeon.freshness.locate import errors_2d, knn_locate
 from dungeon.types import FingerprintTable
+
+if TYPE_CHECKING:
+    from dungeon.localize.tuned import TunedLocalizer
 
 _MONTH_RE = re.compile(r"^\d\d$")
 TEST_SETS = (1, 2, 3, 4, 5)
@@ -45,10 +50,12 @@ TEST_SETS = (1, 2, 3, 4, 5)
 
 @dataclass(frozen=True)
 class RefreshPolicy(MergePolicy):
-    """The ageing refresh's merge policy: a re-collected fingerprint supersedes within 1 m when a day newer."""
+    """The ageing refresh's merge policy: re-collected fingerprints join the old ones (which take the
+    per-AP changes they reveal) instead of superseding them (UJI long-term months 12-15: refreshed
+    p75 median 3.34 m superseding within 1 m when a day newer, 3.26 m joining)."""
 
     radius_m: float = setting(1.0, help="a re-collected fingerprint supersedes older ones within this (m)", ge=0)
-    min_age_gap_s: float = setting(86400.0, help="only supersede when newer by at least this (s)", ge=0)
+    min_age_gap_s: float = setting(1e15, help="only supersede when newer by at least this (s; default: never)", ge=0)
 
 
 @dataclass(frozen=True)
@@ -65,7 +72,12 @@ class AgeingConfig(Config):
     strategy: str = setting("decay", help="decay: only areas whose error grew (largest growth first); "
                                           "worst: the worst areas", choices=("decay", "worst"))
     min_decay_m: float = setting(1.0, help="growth of an area's expected error (m) that triggers a refresh", ge=0)
-    traffic: bool = setting(True, help="learn per-AP health from the earlier months' unlabelled test scans")
+    traffic: bool = setting(True, help="learn per-AP health from unlabelled scans (the previous month's test "
+                                       "scans and this month's training scans, positions never read)")
+    health: ApHealthConfig = nested(ApHealthConfig, help="what the traffic teaches and what is applied (its k "
+                                                         "and fill follow the study's)")
+    default_localizer: bool = setting(True, help="also fit the product's default localizer on the fixed and "
+                                                 "the refreshed map (the *_default_p75 columns)")
     guard: bool = setting(True, help="validate a refresh on held-back re-collected scans before publishing it")
     policy: MergePolicy = nested(RefreshPolicy, help="merge policy of the refresh")
 
@@ -98,6 +110,12 @@ class MonthResult:
     vanished_aps: int = 0  # APs the traffic found gone (removed from the fixed map)
     refresh_refused: bool = False  # re-collected, but the guard kept the previous map (it would have got worse)
     guard: dict = field(default_factory=dict)  # held-back p75 of the previous and the candidate map
+    fixed_default_p75: float | None = None  # the product's default localizer on the fixed map
+    refreshed_default_p75: float | None = None  # ... on the refreshed map as served (traffic applied)
+    shifted_aps: int = 0  # APs whose level offset the traffic corrected (fixed map)
+    moved_aps: int = 0  # APs the traffic found moved (fixed map)
+    appeared_aps: int = 0  # APs the traffic hears that the fixed map never did
+    traffic_scans: int = 0  # unlabelled scans learnt from (0: no traffic)
 
 
 @dataclass
@@ -140,19 +158,6 @@ def month_folders(root: str | Path) -> tuple[Path, list[Path]]:
     if months[0].name != "01" and not (p / "01").is_dir():
         raise InputError("no month 01 folder: the fixed map is month 01's", path=p)
     return p, months
-
-
-def _concat(a: FingerprintTable, b: FingerprintTable) -> FingerprintTable:
-    """Rows of ``a`` then ``b`` (same AP columns)."""
-    if a.bssids != b.bssids:
-        raise InputError("tables have different AP columns", field="bssids")
-    sid = lambda t: t.survey_ids if t.survey_ids is not None else np.zeros(len(t), np.int64)  # noqa: E731
-    return FingerprintTable(
-        bssids=list(a.bssids), rssi=np.concatenate([a.rssi, b.rssi]),
-        positions=np.concatenate([a.positions, b.positions]), floors=np.concatenate([a.floors, b.floors]),
-        buildings=np.concatenate([a.buildings, b.buildings]), times=np.concatenate([a.times, b.times]),
-        ids=np.concatenate([a.ids, b.ids]), survey_ids=np.concatenate([sid(a), sid(b)]), meta=dict(a.meta),
-    )
 
 
 def _with_ids(t: FingerprintTable, month: int) -> FingerprintTable:
@@ -263,27 +268,37 @@ def _evaluate(db: FingerprintTable, test: FingerprintTable, config: AgeingConfig
 
 def guard_refresh(current: FingerprintTable, fresh: FingerprintTable, config: AgeingConfig,
                   build: Callable[[FingerprintTable, FingerprintTable], FingerprintTable],
-                  verification: FingerprintTable | None = None) -> tuple[bool, dict]:
+                  verification: FingerprintTable | None = None,
+                  serve: Callable[[FingerprintTable], FingerprintTable] | None = None) -> tuple[bool, dict]:
     """Would refreshing ``current`` with ``fresh`` raise the error? (accepted, figures).
 
     The re-collected fingerprints are split by area (alternate grid cells): a candidate map is built
     from one half and both maps localize the other half (held back, never in the candidate). With
-    too few re-collected scans for two halves, the candidate holds all of them and both maps
-    localize ``verification`` (the previous check walk) instead. The refresh is accepted when the
-    candidate's p75 is at most the current map's.
+    too few re-collected scans for two halves, the candidate holds all of them. Both maps also
+    localize ``verification`` (the previous check walk) when given. ``serve`` turns a map into what
+    is served (e.g. the traffic's lesson applied) before it is scored. The refresh is accepted when
+    the candidate's p75 is at most the current map's on every check.
     """
+    serve = serve or (lambda t: t)
     cell = np.floor(fresh.positions[:, :2] / config.cell_m).astype(np.int64)
     held = ((cell[:, 0] + cell[:, 1]) % 2) == 1
-    if held.sum() < 10 or (~held).sum() < 10:
-        if verification is None or len(verification) < 10:
-            return True, {"held_back": 0, "reason": "too few scans to validate"}
-        cand, test, what = build(current, fresh), verification, "previous check walk"
-    else:
-        cand, test, what = build(current, fresh.subset(~held)), fresh.subset(held), "held-back re-collected scans"
-    e_cur, _ = _evaluate(current, test, config)
-    e_new, _ = _evaluate(cand, test, config)
-    figures = {"validated_on": what, "scans": int(len(test)), "current_p75": _p75(e_cur), "candidate_p75": _p75(e_new)}
-    return figures["candidate_p75"] <= figures["current_p75"], figures
+    checks: list[tuple[str, FingerprintTable, FingerprintTable]] = []
+    if held.sum() >= 10 and (~held).sum() >= 10:
+        checks.append(("held-back re-collected scans", serve(build(current, fresh.subset(~held))), fresh.subset(held)))
+    if verification is not None and len(verification) >= 10:
+        checks.append(("previous check walk", serve(build(current, fresh)), verification))
+    if not checks:
+        return True, {"held_back": 0, "reason": "too few scans to validate"}
+    served = serve(current)
+    figures: dict = {"checks": []}
+    ok = True
+    for what, cand, test in checks:
+        e_cur, _ = _evaluate(served, test, config)
+        e_new, _ = _evaluate(cand, test, config)
+        c = {"validated_on": what, "scans": int(len(test)), "current_p75": _p75(e_cur), "candidate_p75": _p75(e_new)}
+        figures["checks"].append(c)
+        ok = ok and c["candidate_p75"] <= c["current_p75"]
+    return ok, figures
 
 
 def _refresh(current: FingerprintTable, fresh: FingerprintTable, config: AgeingConfig) -> FingerprintTable:
@@ -291,8 +306,48 @@ def _refresh(current: FingerprintTable, fresh: FingerprintTable, config: AgeingC
     if config.correct:
         current = correct_old(current, fresh, config.min_correction_db)
     plan = plan_merge(current, fresh, config.policy)
-    pool = _concat(current, fresh)
+    pool = stack_tables([current, fresh])
     return pool.subset(np.isin(pool.ids, plan["members"]))
+
+
+def unlabelled(table: FingerprintTable) -> FingerprintTable:
+    """A copy of ``table`` without its positions and floors (traffic: what users' phones send)."""
+    out = table.subset(np.arange(len(table)))
+    out.positions = np.full_like(np.asarray(out.positions, float), np.nan)
+    out.floors = np.full(len(out), -1, np.int64)
+    return out
+
+
+def learn_and_serve(db: FingerprintTable, traffic: FingerprintTable | None, recent: FingerprintTable | None,
+                    config: AgeingConfig) -> tuple[FingerprintTable, ApHealth]:
+    """``db`` as served after the traffic's lesson: vanished APs dropped, offsets applied, then
+    (with ``health.densify``) the traffic scans added at the positions the cleaned map gives them."""
+    if traffic is None or not config.traffic:
+        return db, ApHealth()
+    cfg = replace(config.health, k=config.k, fill=config.fill)
+    health = learn(db, traffic, cfg, recent)
+    served = apply(db, health)
+    if cfg.densify:
+        served = densify(served, traffic, cfg)
+    return served, health
+
+
+def default_localizer_fit(db: FingerprintTable) -> "TunedLocalizer":
+    """The product's default localizer fitted on ``db``, answering every scan (no "far" unknowns:
+    the protocol scores every test scan)."""
+    from dungeon.localize.tuned import default_localizer  # noqa: PLC0415 - heavy, only when asked
+
+    return default_localizer(unknown_far=False).fit(db)
+
+
+def _default_p75_of(localizer: "TunedLocalizer", test: FingerprintTable) -> float:
+    """p75 2-D error of a fitted localizer on ``test`` (scans hearing no map AP left out, as in 9-NN)."""
+    a = localizer.predict_arrays(test)
+    e = np.linalg.norm(np.asarray(a["positions"])[:, :2] - test.positions[:, :2], axis=1)
+    e = e[np.isfinite(e)]
+    if not len(e):
+        raise InputError("no test scan hears an access point of the map")
+    return _p75(e)
 
 
 def run_ageing(
@@ -303,10 +358,12 @@ def run_ageing(
     """The study over ``{period: (training table, test table)}`` (same AP columns, periods ascending).
 
     The first period's training table is the fixed map. Period numbers go in ``month``. The
-    traffic of month m is the test scans of month m - 1, used without their positions.
+    traffic of month m is the test scans of month m - 1 and the training scans of month m, both
+    stripped of their positions (:func:`unlabelled`); the month's own training scans decide which
+    APs vanished. The refreshed map holds only the APs the fixed map heard (an AP heard only by the
+    re-collected rows would pull every query that hears it towards them); re-collected
+    fingerprints are merged with the kept old ones, which take the per-AP changes they reveal.
     """
-    from dungeon.freshness.traffic import ApHealthConfig, apply, learn
-
     config = (config or AgeingConfig()).validate()
     keys = sorted(periods)
     if not keys:
@@ -315,40 +372,43 @@ def run_ageing(
     test = {m: periods[m][1] for m in keys}
     first = keys[0]
     fixed = train[first]
+    adopted = fixed.heard_columns()
     refreshed = fixed
-    health_cfg = ApHealthConfig(k=config.k, fill=config.fill)
     # each area's expected error when the map was new: the first period's check scans
     baseline = area_expected(fixed, test[first], config) if config.strategy == "decay" else None
+    fixed_default = None
     out: list[MonthResult] = []
     for n, m in enumerate(keys):
         chosen = np.zeros(0, dtype=np.int64)
         refused, figures = False, {}
-        fixed_traffic = fixed
-        vanished = 0
+        traffic = recent = None
         if m != first:
             prev = keys[n - 1]
-            if config.traffic:
-                health = learn(fixed, test[prev], health_cfg)  # unlabelled: positions never read
-                fixed_traffic = apply(fixed, health)
-                vanished = len(health.vanished)
+            recent = unlabelled(train[m])
+            traffic = stack_tables([unlabelled(test[prev]), recent])
             chosen = choose_refresh(refreshed, test[prev], train[m], config.budget, config, baseline)
             if len(chosen):
-                fresh = train[m].subset(chosen)
+                fresh = only_columns(train[m].subset(chosen), adopted)
                 ok = True
                 if config.guard:
-                    ok, figures = guard_refresh(refreshed, fresh, config, lambda c, f: _refresh(c, f, config),
-                                                test[prev])
+                    ok, figures = guard_refresh(
+                        refreshed, fresh, config, lambda c, f: _refresh(c, f, config), test[prev],
+                        serve=lambda t: learn_and_serve(t, traffic, recent, config)[0])
                 if ok:
                     refreshed = _refresh(refreshed, fresh, config)
                 else:
                     refused = True
-        served = refreshed
-        if config.traffic and m != first:
-            served = apply(refreshed, learn(refreshed, test[keys[n - 1]], health_cfg))
+        fixed_traffic, health = learn_and_serve(fixed, traffic, recent, config)
+        served, _ = learn_and_serve(refreshed, traffic, recent, config)
         e_fixed, fh_fixed = _evaluate(fixed, test[m], config)
         e_traffic, _ = _evaluate(fixed_traffic, test[m], config)
         e_ref, fh_ref = _evaluate(served, test[m], config)
         e_same, fh_same = _evaluate(train[m], test[m], config)
+        defaults: dict = {}
+        if config.default_localizer:
+            fixed_default = fixed_default or default_localizer_fit(fixed)
+            defaults = dict(fixed_default_p75=_default_p75_of(fixed_default, test[m]),
+                            refreshed_default_p75=_default_p75_of(default_localizer_fit(served), test[m]))
         src, cnt = np.unique(refreshed.survey_ids, return_counts=True)
         out.append(MonthResult(
             month=m, fixed_p75=_p75(e_fixed), fixed_traffic_p75=_p75(e_traffic), refreshed_p75=_p75(e_ref),
@@ -359,7 +419,9 @@ def run_ageing(
             same_month_median=round(float(np.median(e_same)), 4), recollected=int(len(chosen)),
             refreshed_map_size=int(len(refreshed)),
             refreshed_from_month={str(int(s)): int(c) for s, c in zip(src, cnt)}, test_scans=int(len(test[m])),
-            vanished_aps=vanished, refresh_refused=refused, guard=figures,
+            vanished_aps=len(health.vanished), refresh_refused=refused, guard=figures,
+            shifted_aps=len(health.shifted), moved_aps=len(health.moved), appeared_aps=len(health.appeared),
+            traffic_scans=health.scans, **defaults,
         ))
         if progress:
             progress(n + 1, len(keys))
