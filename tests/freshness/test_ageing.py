@@ -36,6 +36,7 @@ def _p75_by_hand(train_dir: Path, test_dir: Path) -> float:
     return float(np.percentile(np.linalg.norm(est - cb[:, :2], axis=1), 75))
 
 
+@pytest.mark.slow
 def test_acceptance_command_on_real_months(uji, tmp_path, capsys):
     """Months 01, 12, 13 (before and after the AP loss): the acceptance command's columns and figures."""
     root = _link_months(uji, tmp_path / "uji", ["01", "12", "13"])
@@ -84,7 +85,7 @@ def _link_months(uji: Path, dst: Path, months: list[str], skip: set[str] = froze
 
 def test_shorter_copy_needs_no_code(uji, tmp_path):
     root = _link_months(uji, tmp_path, ["01", "02"], skip={f"trn{i:02d}{t}.csv" for i in range(2, 16) for t in ("rss", "crd", "tms", "ids")})
-    res = ageing_study(root, AgeingConfig(strategy="worst"))
+    res = ageing_study(root, AgeingConfig(strategy="worst", default_localizer=False))
     assert [m.month for m in res.months] == [1, 2]
     assert res.months[1].recollected == int(0.2 * 576)  # the budget is spent in full on the worst areas
     assert res.months[1].refreshed_map_size <= 576
