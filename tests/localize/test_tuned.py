@@ -199,3 +199,17 @@ def test_inverse_distance_powers_single_equals_batch(scheme) -> None:
     arr = loc.predict_arrays(q)
     for i, s in enumerate(q.scans()):
         assert loc.predict_one(s).position.tolist() == arr["positions"][i].tolist()
+
+
+def test_member_shares_are_learnt_from_the_validation_errors() -> None:
+    """The first member's share: 1 when the second only adds error (it is dropped), 1/2 when their
+    errors cancel, in between when the second helps a little."""
+    from dungeon.localize.tuning import member_shares
+
+    rng = np.random.default_rng(4)
+    truth = rng.uniform(0, 50, (400, 3))
+    noise = rng.normal(0, 2.0, (400, 3))
+    assert member_shares([truth + 0.1 * noise, truth + noise], truth) == [1.0, 0.0]  # tune() then drops it
+    assert member_shares([truth + noise, truth - noise], truth) == [0.5, 0.5]
+    w = member_shares([truth + noise, truth + 0.4 * noise + rng.normal(0, 2.0, (400, 3))], truth)
+    assert 0.5 <= w[0] < 1.0 and abs(sum(w) - 1.0) < 1e-12
