@@ -5,6 +5,13 @@ the last seconds before and the first seconds after the break see the same walls
 back-projected with the poses of each side (the jump removed), is registered like a loop
 (:func:`dungeon.mapping.registration.register_clouds`); the result is the world correction that
 joins the piece after the break onto the piece before it.
+
+Measured limit (issue 22, simulated 5-8 minute surveys): lost tracking mostly happens in a fast
+turn, and then the two scenes need not overlap at all. On seeds 3, 7, 13 and 21 every refused
+lost-tracking bridge had an ICP fitness of 0.00 at the true correction (0.15 m), so the refusals
+(tilted or too-far corrections, no overlap) are right and a better-constrained registration of
+the same two clouds cannot help; such breaks are left to the loops. Only the depth recorded
+while the pose was frozen sees the turn.
 """
 
 from __future__ import annotations
