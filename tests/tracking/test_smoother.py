@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from dungeon.errors import InputError, WalkRefused
-from dungeon.fingerprints.estimated import EstimatedPolicy, join_estimated
+from dungeon.fingerprints.estimated import EstimatedPolicy, estimated_keep, join_estimated
 from dungeon.localize.base import Estimate
 from dungeon.recordings.ms_trace import MsTraceSet
 from dungeon.tracking.kernels import _two_filter_weights, two_filter_weights
-from dungeon.tracking.place import PlaceConfig, place_walk, scans_table
+from dungeon.tracking.place import PlaceConfig, PlacedWalk, place_walk, place_walks, scans_table
 from dungeon.tracking.replay import WalkInput, default_localizer, ms_walk_input, replay_ms_floor
 from dungeon.tracking.walls import WallMap, load_ms_floor
 
@@ -114,6 +114,30 @@ def test_place_walk_refusals(placed_setup):
     with pytest.raises(WalkRefused) as e:
         place_walk(hidden, loc, walls, PlaceConfig(min_steps=100000))
     assert e.value.reason == "no_motion" and "steps" in str(e.value)
+
+
+def test_place_walks_grows_the_map_with_settled_walks_only(placed_setup, ms_floor, ms_walks):
+    """Round 1 places both walks against the map; a settled walk's sure scans join the map the
+    unsettled one is placed again against, never its own (a refusing walk stays refused)."""
+    loc, _, hidden, walls = placed_setup
+    map_table = MsTraceSet(ms_floor, ms_walks[:8]).to_fingerprints(fresh_within_s=2.0)
+    no_imu = WalkInput("no imu", hidden.times, hidden.truth, hidden.scans, [None] * len(hidden.times))
+    fitted = []
+
+    def fit(table):
+        fitted.append(len(table))
+        return default_localizer().fit(table)
+
+    cfg = PlaceConfig(rounds=3, settled_share=0.5, join=EstimatedPolicy(max_uncertainty_m=100.0))
+    one = place_walk(hidden, loc, walls, cfg)
+    out = place_walks([hidden, no_imu], map_table, fit, walls, cfg, localizer=loc)
+    assert isinstance(out[0], PlacedWalk) and isinstance(out[1], WalkRefused) and out[1].reason == "no_motion"
+    np.testing.assert_allclose(out[0].positions, one.positions)  # settled in round 1: not placed again
+    joined = int(estimated_keep(one.uncertainty_m, cfg.join).sum())
+    assert joined == len(hidden.times) and fitted == [len(map_table) + joined]  # round 2: map + the settled
+    # walk; nothing new settles in round 2, so no round 3
+    single = place_walks([hidden], map_table, fit, walls, cfg, localizer=loc)
+    assert len(fitted) == 1 and isinstance(single[0], PlacedWalk)  # all settled in round 1: no refit
 
 
 def test_join_estimated_keeps_the_sure_placements():

@@ -45,6 +45,8 @@ class PhoneRefreshConfig(Config):
                                  gt=0, lt=1)
     fresh_within_s: float = setting(2.0, help="readings last seen longer ago than this (s) are dropped", gt=0)
     join: EstimatedPolicy = nested(EstimatedPolicy)
+    rounds: int = setting(1, help="placement rounds (tracking.place.place_walks): the walks placed surely "
+                          "enough join the map, the others are placed again against it", ge=1)
 
     def validate(self) -> None:
         """The map and phone shares leave test walks."""
@@ -86,12 +88,15 @@ def _split(n: int, cfg: PhoneRefreshConfig) -> tuple[int, int]:
 
 
 def run_phone_refresh(folder: str | Path, config: PhoneRefreshConfig | None = None, *,
-                      progress: Progress = None, max_walks: int | None = None) -> PhoneRefreshResult:
-    """The protocol on one MS floor folder (``max_walks``: only the first walks by start time, for tests)."""
+                      progress: Progress = None, max_walks: int | None = None,
+                      validation: bool = False) -> PhoneRefreshResult:
+    """The protocol on one MS floor folder (``max_walks``: only the first walks by start time, for tests;
+    ``validation``: the map walks alone, split again the same way, for choosing settings: the phone
+    and test walks are not read)."""
     from dungeon.recordings.ms_trace import MsTraceReader, MsTraceSet
     from dungeon.tracking.calibrate import calibrate
     from dungeon.tracking.fused import FusedConfig
-    from dungeon.tracking.place import PlaceConfig, place_walk, scans_table
+    from dungeon.tracking.place import PlaceConfig, place_walks, scans_table
     from dungeon.tracking.replay import WalkInput, calibration_walk, default_localizer, ms_walk_input
     from dungeon.tracking.walls import load_ms_floor
 
@@ -104,6 +109,9 @@ def run_phone_refresh(folder: str | Path, config: PhoneRefreshConfig | None = No
     say("reading traces", 0, 1)
     traces = reader.read(folder).traces[:max_walks]
     a, b = _split(len(traces), cfg)
+    if validation:
+        traces = traces[:a]
+        a, b = _split(len(traces), cfg)
     map_tr, phone_tr, test_tr = traces[:a], traces[a:b], traces[b:]
     if not map_tr or not phone_tr or not test_tr:
         raise InputError(f"{len(traces)} walks give {len(map_tr)} map, {len(phone_tr)} phone and {len(test_tr)} "
@@ -115,22 +123,24 @@ def run_phone_refresh(folder: str | Path, config: PhoneRefreshConfig | None = No
     loc = default_localizer().fit(map_table)
     base = evaluate_tables(loc, None, test_table, fit=False).metrics
     calib = calibrate([w for w in map(calibration_walk, map_tr) if w is not None], FusedConfig())
-    place_cfg = PlaceConfig(tracker=calib.apply(FusedConfig()))
+    place_cfg = PlaceConfig(tracker=calib.apply(FusedConfig()), join=cfg.join, rounds=cfg.rounds)
     walls = load_ms_floor(folder)
     true_parts, est_parts, radii, truth, placed_xy, per_scan_xy = [], [], [], [], [], []
-    refused: dict[str, int] = {}
-    for k, tr in enumerate(phone_tr):
-        say("placing the phone walks", k, len(phone_tr))
+    phones, walks, firsts = [], [], []
+    for tr in phone_tr:
         walk = ms_walk_input(folder, tr, fresh, True)
         if not len(walk.times):
             continue
         true_parts.append(scans_table(walk.scans, walk.truth, walk.times))
-        phone = WalkInput(walk.name, walk.times, np.full_like(walk.truth, np.nan), walk.scans, walk.motions)
-        estimates = [loc.predict_one(s) for s in phone.scans]
-        try:
-            placed = place_walk(phone, loc, walls, place_cfg, estimates=estimates)
-        except WalkRefused as e:
-            refused[e.reason] = refused.get(e.reason, 0) + 1
+        walks.append(walk)
+        phones.append(WalkInput(walk.name, walk.times, np.full_like(walk.truth, np.nan), walk.scans, walk.motions))
+        firsts.append([loc.predict_one(s) for s in walk.scans])
+    results = place_walks(phones, map_table, lambda t: default_localizer().fit(t), walls, place_cfg,
+                          localizer=loc, estimates=firsts, progress=say)
+    refused: dict[str, int] = {}
+    for walk, estimates, placed in zip(walks, firsts, results):
+        if isinstance(placed, WalkRefused):
+            refused[placed.reason] = refused.get(placed.reason, 0) + 1
             continue
         ok = placed.placed
         est_parts.append(placed.table())

@@ -11,18 +11,26 @@ typed error (:class:`~dungeon.errors.WalkRefused`, its ``reason`` a code) and no
 - ``no_motion``: no usable motion (no IMU rows, too slow, no heading) or fewer than ``min_steps`` steps;
 - ``unknown_floor``: the floor asked for (or the fixes' floor) has no walls in the map given;
 - ``outside_walls``: more than ``max_blocked_share`` of the placed scans fall on walls or off the map.
+
+Several walks at once, :func:`place_walks`, are placed progressively (self-training): each round
+places the walks not yet settled against the map grown by the settled walks' sure scans (joined
+by :func:`~dungeon.fingerprints.estimated.join_estimated`); a walk settles when at least
+``settled_share`` of its scans are sure enough to join. A walk is never placed against a map
+holding its own scans.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from dungeon.config import Config, nested, setting
 from dungeon.errors import WalkRefused
+from dungeon.fingerprints.estimated import EstimatedPolicy, estimated_keep, join_estimated
+from dungeon.fingerprints.merge import stack_tables
 from dungeon.localize.base import Estimate
 from dungeon.tracking.fused import FusedConfig, Walls, _walls_by_floor
 from dungeon.tracking.replay import WalkInput
@@ -40,6 +48,13 @@ class PlaceConfig(Config):
     min_steps: int = setting(5, help="fewest PDR steps for a walk to be placed (else: no motion)", ge=1)
     max_blocked_share: float = setting(0.5, help="refuse a walk when more than this share of its placed scans "
                                        "lies on walls or off the map (outside every wall)", ge=0, le=1)
+    rounds: int = setting(1, help="placement rounds of several walks (place_walks): after each, the walks "
+                          "placed surely enough join the map and the others are placed again against it "
+                          "(1: each walk against the map alone; 2 was worse on the MS F1/F2 map walks' own "
+                          "validation split)", ge=1)
+    settled_share: float = setting(0.5, help="a walk settles (joins the map for the next round) when this share "
+                                   "of its scans joins (radius within the join policy's)", gt=0, le=1)
+    join: EstimatedPolicy = nested(EstimatedPolicy)
 
 
 @dataclass(frozen=True)
@@ -132,3 +147,39 @@ def place_walk(walk: WalkInput, localizer: Any, walls: Walls = None, config: Pla
     return PlacedWalk(walk.name, np.asarray(walk.times, dtype=float), list(walk.scans), pos, radius,
                       walk_floor, len(known),
                       len(steps.steps))
+
+
+def place_walks(walks: Sequence[WalkInput], map_table: FingerprintTable, fit: Callable[[FingerprintTable], Any],
+                walls: Walls = None, config: PlaceConfig | None = None, *, localizer: Any = None,
+                estimates: Sequence[Sequence[Estimate] | None] | None = None,
+                progress: Callable[[str, int, int], None] | None = None) -> list[PlacedWalk | WalkRefused]:
+    """Place several walks progressively (module docstring): per walk its :class:`PlacedWalk` or the
+    :class:`~dungeon.errors.WalkRefused` of its last try. ``fit(table)`` returns a fitted localizer
+    (``localizer``: the one already fitted on ``map_table``; ``estimates[i]``: its answers on walk i)."""
+    cfg = config or PlaceConfig()
+    say = progress or (lambda *_: None)
+    out: list[PlacedWalk | WalkRefused] = [WalkRefused("no_scans", "not placed", path=w.name) for w in walks]
+    settled: list[int] = []
+    loc = localizer if localizer is not None else fit(map_table)
+    for r in range(cfg.rounds):
+        todo = [i for i in range(len(walks)) if i not in settled]
+        if r > 0:
+            loc = fit(join_estimated(map_table, stack_tables([out[i].table() for i in settled]),
+                                     np.concatenate([_radii(out[i]) for i in settled]), cfg.join))
+        for k, i in enumerate(todo):
+            say(f"placing the walks (round {r + 1})", k, len(todo))
+            first = estimates[i] if (estimates is not None and r == 0) else None
+            try:
+                out[i] = place_walk(walks[i], loc, walls, cfg, estimates=first)
+            except WalkRefused as e:
+                out[i] = e
+        new = [i for i in todo if isinstance(out[i], PlacedWalk)
+               and estimated_keep(out[i].uncertainty_m, cfg.join).mean() >= cfg.settled_share]
+        if not new or len(new) == len(todo):
+            break
+        settled += new
+    return out
+
+
+def _radii(placed: PlacedWalk) -> np.ndarray:
+    return placed.uncertainty_m[placed.placed]
