@@ -172,6 +172,11 @@ def test_phone_refresh_merge(lab, placed, capsys):
     with SiteStore.open(lab["data"], SITE, readonly=True) as st:
         site = st.load_table()
         new = st.load_table(survey_id=sid)
+    from dungeon.errors import ConflictError
+    from dungeon.fingerprints.merge import merge_survey
+
+    with SiteStore.open(lab["data"], SITE) as st, pytest.raises(ConflictError, match="phone-only walk"):
+        merge_survey(st, sid)  # the surveyed rule never takes estimated positions for surveyed ones
     assert main(["merge", "--site", SITE, "--data-dir", str(lab["data"]), "--survey", str(sid), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     meta = out["meta"]

@@ -292,6 +292,9 @@ def merge_survey(store: SiteStore, survey_id: int, policy: MergePolicy | None = 
     """
     policy = (policy or MergePolicy()).validate()
     survey = store.survey(int(survey_id))
+    if survey.get("kind") == "phone":
+        raise ConflictError(f"survey {survey_id} is a phone-only walk (estimated positions): refresh from it with "
+                            "`dungeon merge` (dungeon.freshness.phone_refresh.merge_phone_survey)", field="survey")
     if survey["frame"] != "site":
         raise ConflictError(
             f"survey {survey_id} is in its own frame (frame={survey['frame']!r}): align it into the "

@@ -59,6 +59,8 @@ class PhoneMergePolicy(Config):
     lidar_fresh_days: float = setting(3.0, help="surveyed fingerprints less than this many days older than the "
                                                 "walk are never superseded by estimated ones", ge=0)
     retire_dead_aps: bool = setting(True, help="retire APs the walk no longer hears where the site did")
+    traffic_dead_aps: bool = setting(True, help="also retire APs the walk's scans show vanished without their "
+                                                "positions (dungeon.freshness.traffic)")
     pair_radius_m: float = setting(4.0, help="co-location radius (m) of the dead-AP evidence", gt=0)
     min_pairs: int = setting(5, help="co-located pairs an AP needs before it can be retired", ge=1)
     gone_fraction: float = setting(0.1, help="retired when the walk hears it in at most this share of the pairs",
@@ -112,10 +114,17 @@ def plan_phone_merge(site: FingerprintTable, site_sigma: np.ndarray, new: Finger
 
 
 def dead_aps(site: FingerprintTable, new: FingerprintTable, phone: PhoneMergePolicy) -> list[str]:
-    """APs the site heard where the walk went that the walk no longer hears (co-located pairs)."""
+    """APs the site heard where the walk went that the walk no longer hears: by co-located pairs at the
+    walk's estimated positions, and (``traffic_dead_aps``) by what the map's neighbours of each scan say
+    it should hear (:func:`dungeon.freshness.traffic.learn`, no positions needed)."""
     params = ChangeParams(radius_m=phone.pair_radius_m, min_pairs=phone.min_pairs, gone_fraction=phone.gone_fraction)
     changes, _ = ap_changes(site, new, params)
-    return sorted(a.bssid for a in changes if a.status == "disappeared")
+    dead = {a.bssid for a in changes if a.status == "disappeared"}
+    if phone.traffic_dead_aps:
+        from dungeon.freshness.traffic import learn
+
+        dead |= set(learn(site, new).vanished)
+    return sorted(dead)
 
 
 def refreshed_areas(new: FingerprintTable, sigma: np.ndarray, superseded: int, phone: PhoneMergePolicy) -> list[dict]:
