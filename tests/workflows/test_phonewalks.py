@@ -226,10 +226,10 @@ def test_refresh_that_raises_the_error_is_refused(lab, tmp_path):
     (data / f"{SITE}.sqlite").write_bytes((lab["data"] / f"{SITE}.sqlite").read_bytes())
     rm, b = lab["radio"], lab["building"]
     d9 = rm.on_day(9, b, seed=3)
+    z = np.load(lab["day"].truth / "scans.npz")  # the day-9 walk's scans, as the simulator heard them
+    walk = [{str(z["bssids"][k]): float(r[k]) for k in np.flatnonzero(np.isfinite(r))} for r in z["rssi"]]
+    t = table_from_scans(walk, z["pos_building_rssi"] + [15.0, 10.0, 0.0], times=np.asarray(z["times"], float))
     with SiteStore.open(data, SITE) as st:
-        phone = [s for s in st.surveys() if s["kind"] == "phone"][-1]
-        t = st.load_table(survey_id=phone["id"])
-        sigma = st.placement_sigma(t.ids)
         day0 = st.load_table(version=1)
         # yesterday's LiDAR re-survey of the corridors (day-9 radio, surveyed positions)
         rows = d9.scan(d9.mean_rssi(day0.positions, b), np.random.default_rng(9))
@@ -239,13 +239,19 @@ def test_refresh_that_raises_the_error_is_refused(lab, tmp_path):
                                  times=np.full(len(keep), float(t.times[0]) - 0.5 * 86400.0))
         sf = st.add_survey("yesterday", "simulated", start_utc=float(fresh.times[0]))
         v1 = st.publish(np.concatenate([day0.ids, st.add_fingerprints(sf, fresh)]), "day 0 + yesterday")
-        t.positions = t.positions[::-1].copy()  # the walk placed backwards: each scan where another was
-        sid = st.add_survey("scrambled", "getsensordata", kind="phone", frame="site", start_utc=float(t.times[0]))
-        st.add_fingerprints(sid, t, sigma_m=np.full(len(t), 1.0))  # placed wrong, and sure of it
+        # the walk placed 18 m off where it was, and sure of it
+        sid = st.add_survey("misplaced", "getsensordata", kind="phone", frame="site", start_utc=float(t.times[0]))
+        st.add_fingerprints(sid, t, sigma_m=np.full(len(t), 1.0))
         n = len(st.versions())
         with pytest.raises(ConflictError, match="would raise the error"):
             merge_phone_survey(st, sid)
         assert len(st.versions()) == n and st.current_version() == v1
+        # the same walk where it was is taken (the guard tells the two apart)
+        t.positions = z["pos_building_rssi"].copy()
+        ok = st.add_survey("where it was", "getsensordata", kind="phone", frame="site", start_utc=float(t.times[0]),
+                           allow_duplicate=True)
+        st.add_fingerprints(ok, t, sigma_m=np.full(len(t), 1.0))
+        assert merge_phone_survey(st, ok) == n + 1
 
 
 def test_store_migrates_a_schema_1_site(tmp_path):

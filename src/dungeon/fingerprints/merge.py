@@ -212,7 +212,8 @@ def stack_tables(parts: list[FingerprintTable]) -> FingerprintTable:
 
 
 def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePolicy,
-                  k: int = 3, fill: float = -100.0, planner=None, trusted: np.ndarray | None = None) -> dict | None:
+                  k: int = 3, fill: float = -100.0, planner=None, trusted: np.ndarray | None = None,
+                  today_overrides: bool = True) -> dict | None:
     """Would merging ``new`` raise the error? Held-back scans localized against both maps.
 
     Both surveys are split by area (alternate grid cells, at least four superseding radii wide so
@@ -226,7 +227,9 @@ def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePo
     it refuses); None when a side has fewer than 10 scans. ``planner(base, add)`` gives a merge's
     member ids (default: :func:`plan_merge` by ``policy``; a phone refresh passes its own);
     ``trusted`` (a mask over ``site``) limits the site's held-back fingerprints to those whose
-    positions and radio may judge the new survey (a phone refresh: the fresh surveyed ones).
+    positions and radio may judge the new survey (a phone refresh: the fresh surveyed ones);
+    ``today_overrides`` off: the new survey's scans being served better never excuses the site's
+    check (a phone walk's positions are estimated: its scans agree with themselves by construction).
     """
     from dungeon.localize.knn import KNNLocalizer
 
@@ -264,7 +267,7 @@ def holdout_check(site: FingerprintTable, new: FingerprintTable, policy: MergePo
     for c in (today, older):
         if c is not None:
             c["refuse"] = merge_is_worse(c, policy)
-    if older is not None and older["refuse"] and today is not None and clearly_better(today):
+    if today_overrides and older is not None and older["refuse"] and today is not None and clearly_better(today):
         older["refuse"] = False  # today's scans are served clearly better: the radio changed
     checks = [c for c in (today, older) if c is not None]
     if not checks:

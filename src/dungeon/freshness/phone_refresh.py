@@ -20,7 +20,8 @@ version by :class:`PhoneMergePolicy`:
   policy's plan refuses a refresh that raises the error (ConflictError, nothing published): on the
   walk's own held-back scans (at their estimated positions), and on the site's held-back *fresh
   surveyed* fingerprints (less than ``lidar_fresh_days`` older than the walk: positions and radio
-  that can judge it; older ones localizing worse against a fresher map is the change itself).
+  that can judge it; older ones localizing worse against a fresher map is the change itself). The
+  walk's own scans being served better never excuses harm to those (its positions are estimated).
 
 The version's ``meta["phone_refresh"]`` says which areas (plan-frame cells of ``cell_m``) the walk
 refreshed, how sure its placement was there (median ``sigma``), and which APs it adopted and retired;
@@ -180,7 +181,8 @@ def merge_phone_survey(store: SiteStore, survey_id: int, policy: MergePolicy | N
                                 np.asarray([sig[i] for i in add.ids.tolist()]), policy, phone)["members"]
 
     fresh = ~np.isfinite(site_sigma) & (np.nanmin(new.times) - site.times < phone.lidar_fresh_days * DAY_S)
-    check = holdout_check(site, new, policy, planner=planner, trusted=fresh) if policy.validate_on_holdout else None
+    check = (holdout_check(site, new, policy, planner=planner, trusted=fresh, today_overrides=False)
+             if policy.validate_on_holdout else None)
     if check is not None and check["refuse"]:
         raise ConflictError(
             f"refreshing from phone survey {survey_id} would raise the error: {check['held_back']} "
