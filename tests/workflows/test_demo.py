@@ -55,7 +55,9 @@ def _check_against_references(t1: dict, refs: dict[str, float], suffix: str = ""
 def test_demo_wifi_only_path(tmp_path: Path):
     from dungeon.workflows.demo import REF_TRUTH, DemoConfig, run_demo
 
-    cfg = DemoConfig(seed=5, days=(0, 1, 10), minutes=1.0, test_minutes=0.75, fps=4.0, lidar=False)
+    # the references' tolerances were measured on each day's changes drawn on their own (shared_history off)
+    cfg = DemoConfig(seed=5, days=(0, 1, 10), minutes=1.0, test_minutes=0.75, fps=4.0, lidar=False,
+                     shared_history=False)
     res = run_demo(tmp_path / "w", cfg, building={})
     status = {s.stage: s.status for s in res.stages}
     assert status["simulate"] == "ok" and status["ingest day 0"] == "ok" and res.ok
@@ -79,7 +81,7 @@ def test_demo_wifi_only_path(tmp_path: Path):
     # the day-9 phone-only walk placed and merged; day 10 scored against the refreshed site as well
     assert status["phone refresh day 9"] == "ok" and status["localize day 10 (phone refresh)"] == "ok", res.stages
     pr = res.phone_refresh
-    assert pr.day == 9 and pr.added > 0 and np.isfinite(pr.placement_error_mean_m)
+    assert pr.day == 9 and pr.fingerprints > 0 and np.isfinite(pr.placement_error_mean_m)
     refreshed = t1[10]["default + phone refresh"]
     assert refreshed["n"] == t1[10]["default"]["n"] and np.isfinite(refreshed["mean_3d"])
     assert res.to_dict()["table1"][10]["default + phone refresh"] == refreshed

@@ -100,14 +100,8 @@ def test_ingest_walk_stores_an_estimated_phone_survey(lab, placed):
     clock = json.loads((lab["day"].truth / "clock.json").read_text())
     j = np.searchsorted(z["times"], t.times - clock["phone_clock_minus_true_s"] - 1e-3)
     err = np.linalg.norm(t.positions[:, :2] - z["pos_building_rssi"][j, :2], axis=1)
-    # ... better than the scans' own WiFi fixes (the default localizer on the same scans)
-    from dungeon.localize.tuned import default_localizer
-
-    with SiteStore.open(lab["data"], SITE, readonly=True) as st:
-        fixes = default_localizer().fit(st.load_table()).predict(t.scans())
-    per_scan = np.linalg.norm(np.array([e.position[:2] for e in fixes]) - z["pos_building_rssi"][j, :2], axis=1)
-    print("placement", np.mean(err), np.median(err), "per scan", np.nanmean(per_scan), np.nanmedian(per_scan))
-    assert np.mean(err) < np.nanmean(per_scan) and np.median(err) < 6.0
+    # (how much better than the scans' own WiFi fixes is the smoother's business: tests/tracking/test_smoother.py)
+    assert np.median(err) < 6.0
     # the radius means something: the scans it calls surer are placed better
     sure = sigma <= np.median(sigma)
     assert np.mean(err[sure]) <= np.mean(err[~sure]) + 0.5

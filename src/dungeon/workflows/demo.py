@@ -67,6 +67,8 @@ class DemoConfig(Config):
     phone_refresh: bool = setting(True, help="A phone-only walk (no LiDAR) on phone_day refreshes the site before "
                                   "the last day; Table 1 of the last day is scored with and without it.")
     phone_day: int = setting(9, help="The day of the phone-only walk.", ge=1)
+    shared_history: bool = setting(True, help="The building keeps one history of radio changes (day 9's radio is "
+                                   "day 10's a day younger; off: each day's changes drawn on their own).")
     phone_minutes: float = setting(4.0, help="Length of the phone-only walk (minutes).", gt=0)
     phone_format: str = setting("getsensordata", choices=("getsensordata", "ms-trace"),
                                 help="The phone-only walk's log format.")
@@ -114,12 +116,12 @@ def stage_simulate(state: DemoState, minutes: float, test_minutes: float, fps: f
                    progress: Counter | None = None, building: dict | None = None,
                    later_walks: str = "surveyed", phone_days: tuple[int, ...] = (),
                    phone_format: str = "getsensordata", phone_minutes: float | None = None,
-                   lidar_app: str = "multiscan") -> Scenario:
+                   lidar_app: str = "multiscan", shared_history: bool = True) -> Scenario:
     """Write the scenario (day-0 survey + test walks + phone-only walks), its LiDAR walks in ``lidar_app``'s format."""
     state.scenario = simulate_scenario(
         state.work / "scenario", seed=state.seed, days=state.days, minutes=minutes, test_minutes=test_minutes,
         building=building, walk={"fps": fps}, tz=TZ, progress=progress, later_walks=later_walks,
-        radio={"shared_history": True},  # one history of changes: day 9's radio is day 10's but a day younger
+        radio={"shared_history": shared_history},
         phone_days=phone_days, phone_format=phone_format, phone_minutes=phone_minutes, lidar_app=lidar_app,
     )
     return state.scenario
@@ -459,7 +461,7 @@ def run_demo(
     ok, _ = stage("simulate", lambda: stage_simulate(state, minutes, test_minutes, fps,
                                                      rep.counter("simulate", cumulative=False), building,
                                                      cfg.later_walks, phone_days, cfg.phone_format,
-                                                     cfg.phone_minutes, cfg.lidar_app))
+                                                     cfg.phone_minutes, cfg.lidar_app, cfg.shared_history))
     if not ok:
         return _result(state, t0, None)
     mcfg = map_config if map_config is not None else (default_map_config(cfg.map_voxel_m) if lidar else None)
