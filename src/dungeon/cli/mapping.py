@@ -26,6 +26,14 @@ def timing_label(key: str) -> str:
     return key.removesuffix("_s").replace("_", " ") + " (s)"
 
 
+def _thickness(q) -> dict:
+    """{"reported"|"corrected": {"median", "p90"}} in cm, for the poses that have a figure."""
+    if q is None:
+        return {}
+    return {name: {"median": round(th.median_m * 100, 3), "p90": round(th.p90_m * 100, 3)}
+            for name, th in (("reported", q.reported), ("corrected", q.corrected)) if th is not None}
+
+
 def register(app: typer.Typer) -> None:
     """Add this module's commands to `app`."""
 
@@ -65,6 +73,9 @@ def register(app: typer.Typer) -> None:
             "files": {"trajectory": "trajectory.jsonl", "cloud": "cloud.ply", "floorplan": "floorplan.png",
                       "floorplan_transform": "floorplan.json", "run": "map_run.json"},
             "timings_s": {k: round(v, 2) for k, v in t.items()},
+            "wall_thickness_cm": _thickness(s.quality),
+            "walls_off_axis_deg": s.floorplan.get("walls_off_axis_deg"),
+            "refined": None if s.refine is None else s.refine.refined,
         }
         if truth is not None:
             from dungeon.workflows.demo_truth import map_error
@@ -80,8 +91,15 @@ def register(app: typer.Typer) -> None:
                   "bridges_verified", "loop_candidates", "loops_verified", "loops_kept", "drift_level", "odometry_scale",
                   "cloud_points"):
             table.add_row(k.replace("_", " "), str(summary[k]))
+        for which, th in summary["wall_thickness_cm"].items():
+            table.add_row(f"wall thickness, {which} poses (cm)", f"median {th['median']:.2f}, p90 {th['p90']:.2f}")
+        if s.refine is not None:
+            table.add_row("frames refined to the model", f"{s.refine.refined} of {s.refine.frames} "
+                          f"(median {s.refine.median_shift_m * 1000:.1f} mm, {s.refine.median_turn_deg:.2f} deg)")
+        if summary["walls_off_axis_deg"] is not None:
+            table.add_row("plan walls off axis (deg)", f"{summary['walls_off_axis_deg']:.2f}")
         if s.kept_reported:
-            table.add_row("trajectory", "left as reported (the loops agree with it)")
+            table.add_row("drift", "left as reported (the loops agree with it)")
         for k, v in summary["timings_s"].items():
             table.add_row(timing_label(k), f"{v:.1f}")
         if truth is not None:

@@ -105,8 +105,8 @@ def _realism(seed: int, json_out: bool) -> None:
     from dungeon.config import shared_data_dir
     from dungeon.workflows.realism import compare
 
-    with console.status("simulating a 30-minute survey and test walks (WiFi only)..."):
-        res = compare(shared_data_dir(), seeds=(seed, seed + 1, seed + 2, seed + 3))
+    with console.status("simulating a 30-minute survey and test walks (WiFi only), and a 1-minute LiDAR survey..."):
+        res = compare(shared_data_dir(), seeds=(seed, seed + 1, seed + 2, seed + 3), lidar=True)
     if json_out:
         print_json(res.to_dict())
         return
@@ -151,8 +151,30 @@ def realism_tables(res: "RealismResult") -> list[Table]:
         d.add_row(str(day), f"{s['median']:.2f}", f"{res.paper_median_m.get(int(day), float('nan')):.2f}",
                   f"{s['mean']:.2f}", f"{res.paper_mean_m.get(int(day), float('nan')):.2f}", f"{s['p75']:.2f}",
                   f"{s.get('surveyed_share', float('nan')):.0%}")
+    tables = [t, h, d]
+    if res.lidar is not None:
+        tables.append(_lidar_table(res.lidar))
     notes = Table(title="where the simulation differs", show_header=False)
     notes.add_column("")
     for n in DIFFERENCES:
         notes.add_row("- " + n)
-    return [t, h, d, notes]
+    return [*tables, notes]
+
+
+def _lidar_table(lid) -> Table:
+    """Simulated vs real depth (confidence 2, 0.2-4.5 m)."""
+    t = Table(title=f"LiDAR depth: simulated ({lid.simulated_fps:g} Hz survey) vs the real 3D Scanner App walk")
+    t.add_column("statistic")
+    t.add_column("simulated", justify="right")
+    t.add_column("real", justify="right")
+    sim, real = lid.simulated, lid.real
+    rows = [("frame-to-frame reprojection error, median (cm)", "reprojection_median_m", 100, "{:.2f}"),
+            ("frame-to-frame reprojection error, p90 (cm)", "reprojection_p90_m", 100, "{:.2f}"),
+            ("baseline between the frames, median (m)", "baseline_median_m", 1, "{:.2f}"),
+            ("confidence 2, share of a frame (5th pct)", "confident_share_p5", 100, "{:.0f} %"),
+            ("confidence 2, share of a frame (median)", "confident_share_median", 100, "{:.0f} %"),
+            ("confidence 2, share of a frame (95th pct)", "confident_share_p95", 100, "{:.0f} %")]
+    for name, key, scale, fmt in rows:
+        t.add_row(name, fmt.format(getattr(sim, key) * scale),
+                  fmt.format(getattr(real, key) * scale) if real is not None else "-")
+    return t

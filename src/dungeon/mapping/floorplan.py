@@ -128,12 +128,14 @@ class FloorPlan:
 
 
 # -- the plan ---------------------------------------------------------------------------------
-def wall_direction_deg(xy: np.ndarray, bin_m: float = 0.1, max_points: int = 60_000) -> float:
+def wall_direction_deg(xy: np.ndarray, bin_m: float = 0.1, max_points: int = 60_000,
+                       snap_deg: float | None = None) -> float:
     """Dominant wall direction of wall points (N, 2), in (-45, 45] degrees (modulo 90).
 
     Turned by minus this angle, walls line up with the axes: the 1-D histograms of x and y are
     then as peaked as they get (the sum of squared counts is largest). 1-degree search, then
-    0.05-degree refinement (the middle of the flat top); within ``MIN_TURN_DEG`` of 0 it is 0.
+    0.05-degree refinement (the middle of the flat top); within ``snap_deg`` (default ``MIN_TURN_DEG``)
+    of 0 it is 0.
     """
     p = np.asarray(xy, float)[:, :2]
     p = p[np.all(np.isfinite(p), axis=1)]
@@ -156,7 +158,7 @@ def wall_direction_deg(xy: np.ndarray, bin_m: float = 0.1, max_points: int = 60_
     fine = best + np.arange(-1.0, 1.0001, 0.05)
     score = np.convolve([peakiness(a) for a in fine], np.ones(5) / 5.0, mode="same")  # flat-topped near the best
     best = float(fine[2 + int(np.argmax(score[2:-2]))])
-    if abs(best) < MIN_TURN_DEG:
+    if abs(best) < (MIN_TURN_DEG if snap_deg is None else snap_deg):
         return 0.0
     best = best % 90.0
     return round(best - 90.0 if best > 45.0 else best, 3)

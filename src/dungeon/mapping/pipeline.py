@@ -28,6 +28,8 @@ from dungeon.mapping import trajectory as tj
 from dungeon.mapping.bridges import Bridge, bridge
 from dungeon.mapping.loops import LoopConfig, loop_candidates
 from dungeon.mapping.parallel import make_runner
+from dungeon.mapping.refine import CHUNK, RefineConfig, RefineStats, refine_poses, spread_corrections
+from dungeon.mapping.quality import MapQuality, QualityConfig, map_quality, off_axis_deg
 from dungeon.mapping.registration import PairResult, RegistrationConfig, register_pair
 from dungeon.mapping.rigid import invert
 from dungeon.mapping.scale import ScaleConfig, ScaleEstimate, estimate_scale, rescale
@@ -46,6 +48,8 @@ class MapConfig(Config):
     loops: LoopConfig = nested(LoopConfig)
     registration: RegistrationConfig = nested(RegistrationConfig)
     graph: pg.GraphConfig = nested(pg.GraphConfig)
+    refine: RefineConfig = nested(RefineConfig)
+    quality: QualityConfig = nested(QualityConfig)
     workers: int | None = setting(None, help="process-pool size (None: the CPU count)", ge=1, optional=True)
     scheduler: str | None = setting(None, help="Dask scheduler address (tcp://host:8786)", optional=True)
     site_voxel_m: float = setting(0.05, help="voxel of the site cloud (m)", gt=0)
@@ -79,6 +83,8 @@ class MapStats:
     loop_chi2_optimized: float
     cloud_points: int
     floorplan: dict = field(default_factory=dict)
+    quality: MapQuality | None = None
+    refine: RefineStats | None = None
 
     def as_dict(self) -> dict:
         """Plain-JSON form."""
@@ -197,6 +203,18 @@ def _odometry(frags: list[fr.Fragment], cache: fr.FrameCache, kept_breaks: list[
     return out
 
 
+def _refine(cache: fr.FrameCache, corrected: np.ndarray, times_all: np.ndarray, cfg: MapConfig, progress: Progress
+            ) -> tuple[np.ndarray, RefineStats | None]:
+    """Every frame's corrected pose refined frame-to-model (``dungeon.mapping.refine``), when enabled."""
+    if not cfg.refine.enabled:
+        return corrected, None
+    n_chunks = -(-min(len(cache.indices), cfg.refine.max_frames) // CHUNK) * cfg.refine.passes
+    with make_runner(cfg.workers, cfg.scheduler) as runner:
+        _, local, stats = refine_poses(cache, corrected[cache.indices], cfg.refine, runner,
+                                       progress("refining frames", n_chunks))
+    return spread_corrections(times_all, corrected, cache.times_ns, local), stats
+
+
 def _map(source: Any, out: Path, cfg: MapConfig, progress: Progress | None, inputs: dict | None) -> MapResult:
     progress = progress or _no_progress
     out = Path(out)
@@ -259,12 +277,17 @@ def _map(source: Any, out: Path, cfg: MapConfig, progress: Progress | None, inpu
     spans = [(int(w.t0_ns), int(w.t1_ns)) for w in windows]
     corr = tj.corrections(refs, graph.poses)
     corrected = tj.apply(smooth, times_all, spans, corr)
+    timings["trajectory_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    corrected, refined = _refine(cache, corrected, times_all, cfg, progress)
+    timings["refine_s"] = time.perf_counter() - t
+    t = time.perf_counter()
     tj.write_jsonl(out / "trajectory.jsonl", times_all, corrected[:, :3, 3])
     uptime = getattr(source, "uptime_ns", None)  # the device clock: pairs a map with a recording placed later
     _save_npz(out / "poses.npz", times_ns=times_all, camera_to_world=corrected, reported=raw_poses,
               repaired=smooth, fragment_spans_ns=np.asarray(spans, np.int64), corrections=corr,
               **({} if uptime is None else {"uptime_ns": np.asarray(uptime, np.int64)}))
-    timings["trajectory_s"] = time.perf_counter() - t
+    timings["trajectory_s"] += time.perf_counter() - t
 
     t = time.perf_counter()
     tick = progress("site cloud", len(frags))
@@ -273,6 +296,10 @@ def _map(source: Any, out: Path, cfg: MapConfig, progress: Progress | None, inpu
     t = time.perf_counter()
     plan = write_floorplan(points, out, cfg.floorplan_px_per_m)
     timings["floorplan_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    quality = map_quality(cache, {"reported": raw_poses[cache.indices], "corrected": corrected[cache.indices]},
+                          cfg.quality)
+    timings["quality_s"] = time.perf_counter() - t
     timings["total_s"] = time.perf_counter() - t0
 
     if not cfg.keep_work:
@@ -290,7 +317,8 @@ def _map(source: Any, out: Path, cfg: MapConfig, progress: Progress | None, inpu
         drift_level_shift=graph.drift_level[1],
         odometry_scale=scale.scale if scale.applied else 1.0, odometry_scale_sigma=float(scale.sigma),
         kept_reported=graph.kept_reported, solves=graph.solves, loop_chi2_raw=graph.loop_chi2_raw,
-        loop_chi2_optimized=graph.loop_chi2_optimized, cloud_points=int(len(points)), floorplan=plan)
+        loop_chi2_optimized=graph.loop_chi2_optimized, cloud_points=int(len(points)), floorplan=plan,
+        quality=quality, refine=refined)
     run = {"config": cfg.as_dict(), "inputs": inputs or {}, "versions": _versions(), "stats": stats.as_dict(),
            "timings": timings, "graph_counts": graph.counts, "scale": scale.as_dict(),
            "loops": [asdict(lp) | {"information": None} | {"kept": v.kept, "verdict": v.stage, "why": v.reason}
@@ -392,7 +420,7 @@ def write_floorplan(points_arkit: np.ndarray, out: Path, px_per_m: float) -> dic
         tmp = out / f".{name}.tmp"
         tmp.write_bytes(plan.to_png())
         tmp.replace(out / name)
-        floors.append({"file": name, **plan.asset_meta()})
+        floors.append({"file": name, **plan.asset_meta(), "walls_off_axis_deg": off_axis_deg(plan)})
     meta = {**floors[0], "floors": floors, "maker": "dungeon.mapping.floorplan.floorplan_from_cloud"}
     _write_json(out / "floorplan.json", meta)
     return {k: v for k, v in meta.items() if k != "floors"} | {"n_floors": len(floors)}

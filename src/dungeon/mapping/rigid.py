@@ -48,6 +48,14 @@ def rotvec(r: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(flat).as_rotvec().reshape(r.shape[:-2] + (3,))
 
 
+def rotvec_matrix(v: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of rotation vectors (..., 3): the inverse of :func:`rotvec`."""
+    from scipy.spatial.transform import Rotation
+
+    v = np.asarray(v, float)
+    return Rotation.from_rotvec(v.reshape(-1, 3)).as_matrix().reshape(v.shape[:-1] + (3, 3))
+
+
 def rotation_angle_deg(r: np.ndarray) -> float:
     """Geodesic angle (degrees) of a rotation matrix: THE rotation-error convention."""
     r = np.asarray(r, float)[:3, :3]

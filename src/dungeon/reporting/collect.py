@@ -164,6 +164,12 @@ def _mapping(survey: dict, notes: list[str]) -> MappingDiagnostics | None:
                                 float(br.get("size_m", 0.0)), (float(corrected[i, 0]), float(corrected[i, 1]))))
     shift = np.linalg.norm(corrected - raw, axis=1)
     stats = {k: v for k, v in (run.get("stats") or {}).items() if not isinstance(v, (dict, list))}
+    quality = (run.get("stats") or {}).get("quality") or {}
+    for which in ("reported", "corrected"):  # the walls' thickness with the app's and the corrected poses
+        th = quality.get(which) or {}
+        if th.get("median_m") is not None:
+            stats[f"wall_thickness_{which}_cm"] = (100 * th["median_m"], 100 * th["p90_m"])
+    stats["walls_off_axis_deg"] = ((run.get("stats") or {}).get("floorplan") or {}).get("walls_off_axis_deg")
     return MappingDiagnostics(survey=int(survey["id"]), map_dir=str(folder), stats=stats,
                               raw_xy=_thin(raw, MAX_TRACK), corrected_xy=_thin(corrected, MAX_TRACK), loops=loops,
                               breaks=breaks, shift_m_median=float(np.median(shift)) if len(shift) else None,

@@ -114,10 +114,14 @@ def render_html(rep: SiteReport, files: dict[str, Path]) -> str:
         parts.append("<h2 id='mapping'>Mapping</h2>")
         for m in rep.mapping:
             d = m.to_dict()
+            walls = [m.stats.get(f"wall_thickness_{w}_cm") for w in ("reported", "corrected")]
             parts.append(_table(["survey", "frames", "fragments", "loops kept", "loops refused", "breaks",
-                                 "correction median (m)", "correction max (m)"],
+                                 "correction median (m)", "correction max (m)",
+                                 "walls, app's poses (cm, median / p90)", "walls, corrected (cm)", "plan off axis (°)"],
                                 [[m.survey, fmt(m.stats.get("frames")), fmt(m.stats.get("fragments")), d["loops_kept"],
-                                  d["loops_refused"], d["breaks_found"], fmt(m.shift_m_median), fmt(m.shift_m_max)]]))
+                                  d["loops_refused"], d["breaks_found"], fmt(m.shift_m_median), fmt(m.shift_m_max),
+                                  *["-" if w is None else f"{w[0]:.2f} / {w[1]:.2f}" for w in walls],
+                                  fmt(m.stats.get("walls_off_axis_deg"), 2)]]))
             parts.append(_figure(f"mapping-{m.survey}", files,
                                  f"Survey {m.survey}: recorded vs drift-corrected trajectory, loops kept / refused"))
     if rep.alignments:

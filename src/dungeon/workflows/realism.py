@@ -14,12 +14,15 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from dungeon.mapping.quality import DepthConsistency, depth_consistency
 from dungeon.simulate.realism import (
     BINS, EQUAD_LIKE, EQUAD_WALK, PAPER_MEAN, PAPER_MEDIAN, Stats, holdout_w30, percentiles, rssi_hist, sim_stats,
 )
 
 #: the real table, under the shared data folder
 EQUAD01_CSV = Path("dungeonassistant") / "equad01_dataset.csv"
+#: the real LiDAR walk (3D Scanner App), under the shared data folder
+REAL_LIDAR_WALK = Path("lidar_3dscannerapp") / "renaissance_corridor01"
 
 #: where the simulation differs from the real table (printed under the comparison)
 DIFFERENCES = [
@@ -66,6 +69,7 @@ class RealismResult:
     paper_mean_m: dict[int, float]
     bins_dbm: list[int]
     w30_median_default_walk: float = float("nan")  # ... walking at the simulator's default 1.2 m/s
+    lidar: LidarRealism | None = None  # simulated vs real depth (None when not asked)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON record of ``dungeon simulate --realism --json`` (keys are a stable interface)."""
@@ -76,7 +80,42 @@ class RealismResult:
                                "paper_mean_m": self.paper_mean_m, "bins_dbm": self.bins_dbm}
         if self.real is not None:
             out["real"] = asdict(self.real)
+        if self.lidar is not None:
+            out["lidar"] = self.lidar.to_dict()
         return out
+
+
+@dataclass(frozen=True)
+class LidarRealism:
+    """Simulated depth next to the real 3D Scanner App walk's (``dungeon.mapping.quality.depth_consistency``)."""
+
+    simulated: DepthConsistency
+    real: DepthConsistency | None  # None without the shared data
+    simulated_fps: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON record (``lidar`` in ``dungeon simulate --realism --json``)."""
+        return {"simulated": self.simulated.as_dict(), "real": None if self.real is None else self.real.as_dict(),
+                "simulated_fps": self.simulated_fps}
+
+
+def lidar_compare(shared: Path | None, seed: int = 7, minutes: float = 1.0, fps: float = 5.0) -> LidarRealism:
+    """The depth of a short simulated survey (``fps`` camera records a second, as the real walk's 5 Hz)
+    against the real walk's: reprojection error of confident depth between nearby frames, and how
+    much of a frame is confident. The simulated recording is written to a temporary folder and read
+    back with the product's reader."""
+    import tempfile
+
+    from dungeon.recordings.lidar import read_lidar
+    from dungeon.simulate.scenario import simulate_scenario
+
+    with tempfile.TemporaryDirectory(prefix="dungeon-realism-") as tmp:
+        sc = simulate_scenario(Path(tmp), seed=seed, days=(0,), minutes=minutes, walk={"fps": fps})
+        sim = depth_consistency(read_lidar(sc.days[0].recording))
+    real = None
+    if shared is not None and (Path(shared) / REAL_LIDAR_WALK).is_dir():
+        real = depth_consistency(read_lidar(Path(shared) / REAL_LIDAR_WALK))
+    return LidarRealism(sim, real, fps)
 
 
 def real_stats(shared: Path) -> Stats:
@@ -103,11 +142,12 @@ def _summary(s: Stats) -> TableSummary:
 
 
 def compare(shared: Path | None, seeds: Iterable[int] = (7, 8, 9, 10), minutes: float = 30.0,
-            **kw: Any) -> RealismResult:
+            lidar: bool = False, **kw: Any) -> RealismResult:
     """Real vs simulated statistics (real part None if the shared data is missing).
 
     The simulated figures are averaged over ``seeds`` (one building, survey and test walks each)
     on an Equad-like 100 m x 80 m floor with a 30-minute survey; ``kw`` goes to ``sim_stats``.
+    ``lidar``: also compare simulated depth with the real LiDAR walk (:func:`lidar_compare`).
     """
     seeds = list(seeds)
     kw.setdefault("building", EQUAD_LIKE)
@@ -133,4 +173,5 @@ def compare(shared: Path | None, seeds: Iterable[int] = (7, 8, 9, 10), minutes: 
         real = _summary(real_stats(Path(shared)))
     return RealismResult(seeds=seeds, simulated=sim, per_day=per_day, w30_median_slow=sim.w30_median, real=real,
                          paper_median_m=PAPER_MEDIAN, paper_mean_m=PAPER_MEAN, bins_dbm=BINS.tolist(),
-                         w30_median_default_walk=fast.w30["median"])
+                         w30_median_default_walk=fast.w30["median"],
+                         lidar=lidar_compare(shared, seed=seeds[0]) if lidar else None)
