@@ -44,11 +44,17 @@ def safe_extract(zip_path: Path, dest: Path, max_bytes: int) -> Path:
 
 
 def find_recording(root: Path) -> Path:
-    """The folder holding a MultiScan recording (``<id>.json`` + ``<id>.jsonl``) under ``root``."""
-    for jsonl in sorted(root.rglob("*.jsonl")):
-        if jsonl.with_suffix(".json").exists() and "__MACOSX" not in jsonl.parts:
-            return jsonl.parent
-    raise InputError("the zip holds no MultiScan recording (<id>.json + <id>.jsonl)", field="multiscan")
+    """The folder under ``root`` holding a LiDAR recording of any app (MultiScan, 3D Scanner App, Stray Scanner)."""
+    from dungeon.recordings.lidar import guess_lidar_format
+
+    for folder in [root, *sorted(p for p in root.rglob("*") if p.is_dir() and "__MACOSX" not in p.parts)]:
+        try:
+            guess_lidar_format(folder)
+        except InputError:
+            continue
+        return folder
+    raise InputError("the zip holds no LiDAR recording (a MultiScan <id>.json + <id>.jsonl, a 3D Scanner App "
+                     "export with frame_NNNNN.json, or a Stray Scanner dataset with odometry.csv)", field="multiscan")
 
 
 def import_table(data_dir: Path, site: str, path: Path, fmt: str, *, tz: str | None = None,
@@ -70,17 +76,20 @@ def import_table(data_dir: Path, site: str, path: Path, fmt: str, *, tz: str | N
 
 
 def ingest_recordings(data_dir: Path, site: str, wifi: Path, multiscan_zip: Path, *, tz: str,
-                      work: Path, max_bytes: int, name: str = "") -> dict[str, Any]:
-    """A WiFi CSV + a zipped MultiScan folder -> a survey, through the ingest library (`dungeon ingest`).
+                      work: Path, max_bytes: int, name: str = "", lidar_start: str = "") -> dict[str, Any]:
+    """A WiFi CSV + a zipped LiDAR recording folder (any app) -> a survey, through the ingest library
+    (`dungeon ingest`); ``lidar_start`` as `--lidar-start` for an app that records no date.
 
     The first survey of a site defines the site frame and is published at once; a later one is
     stored in its own frame (``frame='own'``) and waits for `dungeon align`.
     """
+    from dungeon.survey.clock import parse_start
     from dungeon.workflows.surveys import ingest_survey
 
+    start = parse_start(lidar_start, tz) if lidar_start.strip() else None
     folder = find_recording(safe_extract(multiscan_zip, work / "multiscan", max_bytes))
     try:
-        res = ingest_survey(wifi, folder, data_dir, site, tz=tz, name=name or None)
+        res = ingest_survey(wifi, folder, data_dir, site, tz=tz, name=name or None, lidar_start=start)
     except DungeonError:
         raise
     except (ValueError, KeyError, IndexError, TypeError, OSError, EOFError, UnicodeDecodeError) as exc:

@@ -35,13 +35,15 @@ def build(ctx: ServiceContext) -> ServiceRouter:
         site: str,
         request: Request,
         wifi: Optional[UploadFile] = File(None, description="WiFiCapture_*.csv"),
-        multiscan: Optional[UploadFile] = File(None, description="the MultiScan recording folder, zipped"),
+        multiscan: Optional[UploadFile] = File(
+            None, description="the LiDAR recording folder, zipped (MultiScan, 3D Scanner App 'All Data', Stray Scanner)"),
         table: Optional[UploadFile] = File(None, description="a fingerprint table (dungeon-csv, uji)"),
         format: str = Form("dungeon-csv"),
         tz: str = Form(DEFAULT_TZ),
         name: str = Form(""),
+        lidar_start: str = Form("", description="when the LiDAR recording started (ISO 8601), for apps without a date"),
     ) -> FastJSON:
-        """Upload a survey: a WiFi CSV + a zipped MultiScan folder, or one fingerprint table."""
+        """Upload a survey: a WiFi CSV + a zipped LiDAR recording folder, or one fingerprint table."""
         maintainer(request, site)
         if table is None and (wifi is None or multiscan is None):
             raise InputError("send either 'table' or both 'wifi' and 'multiscan' (multipart files)", field="table")
@@ -58,7 +60,7 @@ def build(ctx: ServiceContext) -> ServiceRouter:
                 mz = await run_in_threadpool(uploads.save_upload, multiscan.file, work, multiscan.filename,
                                              "multiscan", limit)
                 result = await run_in_threadpool(uploads.ingest_recordings, data_dir, site, wp, mz, tz=tz, work=work,
-                                                 max_bytes=4 * limit, name=name)
+                                                 max_bytes=4 * limit, name=name, lidar_start=lidar_start)
         finally:
             await run_in_threadpool(uploads.cleanup, work)
         ctx.engines.invalidate(site)
