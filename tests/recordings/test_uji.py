@@ -91,7 +91,10 @@ def test_missing_columns_and_missing_file(tmp_path: Path) -> None:
 
 def test_uji_longterm_real(shared_data: Path) -> None:
     lt = datasets.uji_longterm(shared_data / "uji_longterm")
-    assert lt.months == [1, 2, 3, 4, 5, 6] and lt.n_aps == 620
+    # every month folder of the copy at hand (01-15 here, 01-25 in the full dataset)
+    folders = sorted(int(p.name) for p in (shared_data / "uji_longterm" / "db").iterdir() if p.is_dir())
+    assert folders[:6] == [1, 2, 3, 4, 5, 6]
+    assert lt.months == folders and lt.n_aps == 620
     trn = lt.train(1, numbers=[1])
     assert trn.rssi.shape == (576, 620)
     assert set(np.unique(trn.floors)) == {3, 5}
