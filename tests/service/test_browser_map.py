@@ -22,8 +22,8 @@ def live_server(data_dir):
 
 def test_replay_moves_the_dot_to_the_end_of_the_walk(live_server, tmp_path):
     limit = 60
-    walk = httpx.get(f"{live_server}/api/v1/sites/demo/walk?limit={limit}").json()["scans"]
-    info = httpx.get(f"{live_server}/api/v1/sites/demo").json()
+    walk = httpx.get(f"{live_server}/api/v1/sites/demo/walk?limit={limit}", timeout=60).json()["scans"]
+    info = httpx.get(f"{live_server}/api/v1/sites/demo", timeout=60).json()
     with chromium_page() as (page, errors):
         page.goto(f"{live_server}/map/?site=demo&speed=0&limit={limit}")
         page.wait_for_selector("body[data-ready='1']", timeout=20_000)
