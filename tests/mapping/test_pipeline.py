@@ -51,8 +51,8 @@ def test_map_writes_the_original_layout(mapped):
 
 @pytest.mark.slow
 def test_map_truth_option_pairs_frames_by_device_clock(mapped):
-    """--truth scores the map against the simulated truth row for row (the simulated iPad clock is
-    off true UTC, so pairing the map's timestamps with truth/trajectory.jsonl's would add a lag)."""
+    """--truth scores the map against the simulated truth row for row; truth/trajectory.jsonl's
+    timestamps are the iPad clock the map writes, so pairing by time gives the same error."""
     day, out = mapped
     summary = json.loads((out.parent / f"{out.name}_summary.json").read_text())
     t_true, truth = truth_positions(day)
@@ -62,7 +62,18 @@ def test_map_truth_option_pairs_frames_by_device_clock(mapped):
     assert e["raw_ate_m"] == pytest.approx(ate(z["reported"][:, :3, 3], truth))
     assert e["corrected_ate_m"] == pytest.approx(ate(z["camera_to_world"][:, :3, 3], truth))
     assert e["ratio"] < 0.75
-    assert not np.array_equal(z["times_ns"], t_true)  # the two clocks differ: rows, not times, pair them
+    # the truth file's timestamps are the recording's own clock (the map's, to its anchoring), not true UTC
+    rows = [json.loads(line) for line in (day / "truth" / "trajectory.jsonl").read_text().splitlines()]
+    utc = np.array([r["utc_timestamp"] for r in rows], np.int64)
+    ipad_off = json.loads((day / "truth" / "clock.json").read_text())["ipad_clock_minus_true_s"]
+    np.testing.assert_allclose((t_true - utc) / 1e9, ipad_off, atol=1e-6)
+    assert np.median(np.abs(z["times_ns"] - t_true)) / 1e9 < 0.1
+    # scored as the issue scores a map: its trajectory.jsonl interpolated at the truth's timestamps
+    mine = [json.loads(line) for line in (out / "trajectory.jsonl").read_text().splitlines()]
+    mt = np.array([r["timestamp"] for r in mine], float)
+    mp = np.array([r["location"] for r in mine], float)
+    at = np.stack([np.interp(t_true.astype(float), mt, mp[:, k]) for k in range(3)], axis=1)
+    assert ate(at, truth) == pytest.approx(e["corrected_ate_m"], rel=0.25, abs=0.02)
 
 
 @pytest.mark.slow

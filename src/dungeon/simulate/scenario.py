@@ -4,8 +4,9 @@
 ``WiFiCapture_*.csv``, one MultiScan recording folder and ``truth/``:
 
 * ``trajectory.jsonl``: true camera positions, original layout (epoch ns, location in the
-  recording's own ARKit frame, y up), one row per camera record in order; the times are true
-  UTC, not the recording's (iPad) clock: pair a map with it by row or by ``uptime_ns``;
+  recording's own ARKit frame, y up), one row per camera record in order; ``timestamp`` is the
+  frame's time on the iPad's wall clock (what the recording states and `dungeon map` writes, so a
+  map pairs with it by time), ``utc_timestamp`` the true UTC (off by ``clock.json``'s iPad offset);
 * ``poses.npz``: ``times_ns`` (true UTC), ``uptime_ns``, ``true_c2w`` and ``reported_c2w``
   (N, 4, 4) in the ARKit frame, ``pos_building`` (N, 3);
 * ``transform.json``: ``arkit_to_building`` 4x4 (row-major) from the recording's ARKit frame to
@@ -236,9 +237,10 @@ def simulate_day(
         _write_text(folder / "lidar_start.txt", noted + "\n")
     # --- truth ---
     times_ns = np.round(T * 1e9).astype(np.int64)
+    ipad_ns = np.round((T + ipad_off) * 1e9).astype(np.int64)
     with open(truth / "trajectory.jsonl", "w") as fh:
-        for tn, p in zip(times_ns, walk.true_c2w[:, :3, 3]):
-            fh.write(json.dumps({"timestamp": int(tn), "location": [float(v) for v in p]}) + "\n")
+        for tn, un, p in zip(ipad_ns, times_ns, walk.true_c2w[:, :3, 3]):
+            fh.write(json.dumps({"timestamp": int(tn), "utc_timestamp": int(un), "location": [float(v) for v in p]}) + "\n")
     np.savez_compressed(
         truth / "poses.npz", times_ns=times_ns, uptime_ns=uptime_ns, true_c2w=walk.true_c2w,
         reported_c2w=walk.reported_c2w, pos_building=walk.pos_b,

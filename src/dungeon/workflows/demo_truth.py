@@ -65,10 +65,9 @@ class MapError:
 def map_error(map_dir: str | Path, truth_dir: str | Path) -> MapError:
     """Score a `dungeon map` folder against the ``truth/`` folder of the simulated day it mapped.
 
-    Rows are paired by the device clock (``uptime_ns`` in both ``poses.npz``), never by the
-    timestamps: the map's are the recording's clock anchored to UTC, ``truth/trajectory.jsonl``'s
-    are true UTC, and the simulated iPad clock is off by up to a few tenths of a second
-    (``clock.json``), which at walking speed adds tenths of a metre to any error paired by time.
+    Rows are paired by the device clock (``uptime_ns`` in both ``poses.npz``), exactly: the map's
+    timestamps are the recording's clock anchored to UTC (to a few hundredths of a second), the
+    truth's ``poses.npz`` ``times_ns`` true UTC, off the iPad clock by ``clock.json``'s offset.
     """
     mp, tp = Path(map_dir) / "poses.npz", Path(truth_dir) / "poses.npz"
     for f in (mp, tp):
