@@ -110,6 +110,15 @@ def test_ingest_cli_with_lidar_start(day: Path, tmp_path: Path, capsys):
     assert d["lidar_clock"]["method"] == "given_start"
     assert d["lidar_clock"]["first_frame_utc"] == pytest.approx(parse_start(start))
     assert not any("wall clock" in w for w in d["warnings"])
+    # the trajectory the site keeps for the survey (map page replay, alignment) is on the same UTC clock
+    from dungeon.fingerprints.store import SiteStore
+    from dungeon.mapping.siteclouds import survey_trajectory
+
+    with SiteStore.open(data, "lab", readonly=True) as store:
+        traj, source = survey_trajectory(store, d["surveys"][0])
+        times = store.load_table().times
+    assert source == "recording" and traj.times_ns[0] / 1e9 == pytest.approx(parse_start(start), abs=1e-6)
+    assert traj.times_ns[0] / 1e9 - 5 < times.min() and times.max() < traj.times_ns[-1] / 1e9 + 5
     # --lidar and --multiscan are one option: both or neither is a usage error
     code = main(["ingest", "--site", "lab2", "--data-dir", str(data), "--tz", TZ, "--wifi", str(wifi),
                  "--lidar", str(rec), "--multiscan", str(rec)])

@@ -187,7 +187,7 @@ def survey_trajectory(store: "SiteStore", survey_id: int) -> tuple[Any, str] | N
     map_dir = (s.get("meta") or {}).get("map_dir")
     if map_dir:
         try:
-            return corrected_trajectory(map_dir), "map_dir"
+            return on_survey_clock(corrected_trajectory(map_dir), s), "map_dir"
         except NotFoundError:
             pass
     folder = lidar_source(s)
@@ -195,7 +195,23 @@ def survey_trajectory(store: "SiteStore", survey_id: int) -> tuple[Any, str] | N
         return None
     from dungeon.recordings.lidar import read_lidar
 
-    return read_lidar(folder).trajectory, "recording"
+    return on_survey_clock(read_lidar(folder).trajectory, s), "recording"
+
+
+#: camera times before this (1973) count from the recording's first frame: an app that records no date
+UNANCHORED_BEFORE_NS = 10**17
+
+
+def on_survey_clock(traj: Any, survey: dict) -> Any:
+    """A date-less recording's trajectory (times from its first frame) on the UTC clock its survey was
+    ingested with (``meta.lidar_clock``: the ``--lidar-start``); any other trajectory unchanged."""
+    import dataclasses
+
+    clock = (survey.get("meta") or {}).get("lidar_clock") or {}
+    t = np.asarray(traj.times_ns, np.int64)
+    if clock.get("method") != "given_start" or not len(t) or t[0] >= UNANCHORED_BEFORE_NS:
+        return traj
+    return dataclasses.replace(traj, times_ns=t + int(round(float(clock["first_frame_utc"]) * 1e9)))
 
 
 def store_trajectory(store: "SiteStore", survey_id: int, transform: np.ndarray, every_s: float = 0.2) -> str | None:
